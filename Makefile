@@ -1,0 +1,48 @@
+# silo: `make demo` and `make test` are the two commands a new user runs (both run setup first).
+PY      ?= python3
+VENV    := .venv
+BIN     := $(VENV)/bin
+STAMP   := $(VENV)/.installed
+export MUJOCO_GL ?= egl
+export PYTHONDONTWRITEBYTECODE := 1
+
+.PHONY: setup system-deps test lint demo data bench clean
+
+setup: system-deps $(STAMP)
+
+# System packages the tests and services need (Debian); installed only when missing.
+system-deps:
+	@command -v redis-server >/dev/null 2>&1 || { \
+	  echo "installing redis-server (apt-get)"; \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq redis-server >/dev/null; }
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q torch==2.13.0
+	$(BIN)/pip install -q -e '.[dev]'
+	touch $(STAMP)
+
+data: setup
+	$(BIN)/silo demos generate --task obstacle-push --split train --out data/obstacle-push-train.h5
+	$(BIN)/silo demos generate --task obstacle-push --split test --out data/obstacle-push-test.h5
+	$(BIN)/silo demos generate --task pick-and-place --split train --out data/pick-and-place-train.h5
+	$(BIN)/silo demos generate --task pick-and-place --split test --out data/pick-and-place-test.h5
+
+demo: setup
+	$(BIN)/python -m silo.demo_main
+
+test: setup
+	$(BIN)/python -m pytest -q
+
+lint: setup
+	$(BIN)/ruff check silo services tests bench
+	$(BIN)/ruff format --check silo services tests bench
+	$(BIN)/mypy
+
+bench: setup
+	$(BIN)/python bench/env_speed.py
+	$(BIN)/python bench/learner_speed.py
+
+clean:
+	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -1,0 +1,126 @@
+"""The SILO agent: a meta policy wrapped around a goal-conditioned SAC learner.
+
+`SiloAgent` owns the two learners and their replays and exposes what runners need:
+`policies()` for `rollout`, `observe(result)` to store an episode, `update()` for the
+per-rollout gradient steps, and flat state dicts for checkpoints and weight serving.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+from silo.agents.meta import LearnedMeta, MetaPolicy, RandomSkipMeta, SequentialMeta
+from silo.agents.sac import GoalSAC, SACConfig
+from silo.config import TrainConfig
+from silo.replay import EpisodeReplay, MetaReplay
+from silo.rollout import RolloutResult
+
+GOAL_DIM = 3
+"""The embedding for sub-goal checks is the object's world xyz (metres)."""
+
+
+class SiloAgent:
+    def __init__(self, cfg: TrainConfig, obs_dim: int, act_dim: int, max_len: int) -> None:
+        self.cfg = cfg
+        self.obs_dim, self.act_dim, self.max_len = obs_dim, act_dim, max_len
+        torch.manual_seed(cfg.seed)
+        self.low = GoalSAC(
+            SACConfig(obs_dim, GOAL_DIM, act_dim, cfg.hidden, cfg.lr, cfg.gamma, cfg.tau, cfg.reward_scale)
+        )
+        self.learned_meta = LearnedMeta(obs_dim, GOAL_DIM, cfg.hidden, cfg.lr, cfg.meta_gamma, cfg.tau)
+        self.meta: MetaPolicy = {
+            "learned": self.learned_meta,
+            "sequential": SequentialMeta(),
+            "random-skip": RandomSkipMeta(),
+        }[cfg.meta]
+        self.low_replay = EpisodeReplay(cfg.replay_episodes, max_len, obs_dim, GOAL_DIM, act_dim, cfg.threshold_m)
+        self.meta_replay = MetaReplay(cfg.replay_episodes * 4, cfg.meta_window, obs_dim, GOAL_DIM)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.episodes = 0
+        self.env_steps = 0
+        self.updates = 0
+
+    # -- acting ------------------------------------------------------------------------
+    def epsilon(self) -> float:
+        return max(self.cfg.epsilon_min, (1.0 - self.cfg.epsilon_decay) ** self.episodes)
+
+    def exploring(self) -> bool:
+        """Whether low-level actions are still uniformly random (the first few episodes)."""
+        return self.episodes < self.cfg.random_action_episodes
+
+    # -- learning ----------------------------------------------------------------------
+    def observe(self, result: RolloutResult) -> None:
+        """Store one episode's low-level and meta experience and update normalisers."""
+        self.low_replay.add(result.low)
+        self.low.observe(result.low)
+        for tr in result.meta:
+            self.meta_replay.add(tr)
+            self.learned_meta.observe(tr.obs, tr.cands[tr.mask > 0])
+        self.episodes += 1
+        self.env_steps += result.env_steps
+        self.learned_meta.epsilon = self.epsilon()
+
+    def ready(self) -> bool:
+        return self.episodes >= self.cfg.warmup_episodes
+
+    def update(self, steps: int | None = None) -> dict[str, float]:
+        """`updates_per_episode` gradient steps of each learner; returns the last diagnostics."""
+        stats: dict[str, float] = {}
+        for _ in range(self.cfg.updates_per_episode if steps is None else steps):
+            batch = self.low_replay.sample(self.cfg.batch_size, self.cfg.her_p, self.rng)
+            stats.update(self.low.update(batch))
+            if self.cfg.meta == "learned":
+                stats.update(self.learned_meta.update(self.meta_replay.sample(self.cfg.batch_size, self.rng)))
+            self.updates += 1
+        return stats
+
+    # -- state -------------------------------------------------------------------------
+    def weights(self) -> dict[str, torch.Tensor]:
+        """Every parameter and buffer of both learners, flat (`low.` / `meta.` prefixes)."""
+        out = {f"low.{k}": v for k, v in self.low.state_dict().items()}
+        out.update({f"meta.{k}": v for k, v in self.learned_meta.state_dict().items()})
+        return {k: v.detach().clone().contiguous() for k, v in out.items()}
+
+    def inference_weights(self) -> dict[str, torch.Tensor]:
+        """What actors need: the low-level actor and the meta Q-network (with normalisers)."""
+        out = {f"low.actor.{k}": v for k, v in self.low.actor.state_dict().items()}
+        out.update({f"meta.q.{k}": v for k, v in self.learned_meta.q.state_dict().items()})
+        return {k: v.detach().clone().contiguous() for k, v in out.items()}
+
+    def load_weights(self, weights: dict[str, torch.Tensor], strict: bool = True) -> None:
+        low = {k[4:]: v for k, v in weights.items() if k.startswith("low.")}
+        meta = {k[5:]: v for k, v in weights.items() if k.startswith("meta.")}
+        self.low.load_state_dict(low, strict=strict)
+        self.learned_meta.load_state_dict(meta, strict=strict)
+
+    def optimizer_state(self) -> dict[str, Any]:
+        return {
+            "actor": self.low.actor_opt.state_dict(),
+            "q": self.low.q_opt.state_dict(),
+            "alpha": self.low.alpha_opt.state_dict(),
+            "meta": self.learned_meta.opt.state_dict(),
+            "torch_rng": torch.get_rng_state(),
+        }
+
+    def load_optimizer_state(self, state: dict[str, Any]) -> None:
+        self.low.actor_opt.load_state_dict(state["actor"])
+        self.low.q_opt.load_state_dict(state["q"])
+        self.low.alpha_opt.load_state_dict(state["alpha"])
+        self.learned_meta.opt.load_state_dict(state["meta"])
+        torch.set_rng_state(state["torch_rng"])
+
+    def counters(self) -> dict[str, Any]:
+        return {
+            "episodes": self.episodes,
+            "env_steps": self.env_steps,
+            "updates": self.updates,
+            "rng": self.rng.bit_generator.state,
+        }
+
+    def load_counters(self, state: dict[str, Any]) -> None:
+        self.episodes, self.env_steps, self.updates = state["episodes"], state["env_steps"], state["updates"]
+        self.rng.bit_generator.state = state["rng"]
+        self.learned_meta.epsilon = self.epsilon()

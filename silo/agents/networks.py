@@ -1,0 +1,119 @@
+"""The paper's networks (App. B.1): 2-layer MLPs of 128 ReLU units, plus input normalisation.
+
+Every network takes (observation, goal) pairs. Inputs are normalised by `Normalizer`, whose
+running statistics are module buffers: they travel with the weights (safetensors) so an actor
+that receives weights computes exactly what the learner does.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
+
+
+def mlp(in_dim: int, out_dim: int, hidden: int) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Linear(in_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, out_dim)
+    )
+
+
+class Normalizer(nn.Module):
+    """Running mean/std of inputs (float64 sums), clipped to +-5 std after normalising."""
+
+    def __init__(self, dim: int, eps: float = 1e-2, clip: float = 5.0) -> None:
+        super().__init__()
+        self.eps, self.clip = eps, clip
+        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+        self.register_buffer("total", torch.zeros(dim, dtype=torch.float64))
+        self.register_buffer("total_sq", torch.zeros(dim, dtype=torch.float64))
+        self.register_buffer("mean", torch.zeros(dim))
+        self.register_buffer("std", torch.ones(dim))
+
+    @torch.no_grad()
+    def update(self, x: torch.Tensor) -> None:
+        x = x.reshape(-1, self.total.shape[0]).to(torch.float64)
+        self.count += x.shape[0]
+        self.total += x.sum(0)
+        self.total_sq += (x * x).sum(0)
+        mean = self.total / self.count
+        var = torch.clamp(self.total_sq / self.count - mean * mean, min=self.eps**2)
+        self.mean.copy_(mean.float())
+        self.std.copy_(torch.sqrt(var).float())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.clamp((x - self.mean) / self.std, -self.clip, self.clip)
+
+
+class GoalInput(nn.Module):
+    """Builds the network input [norm(obs), norm(goal), norm(goal - object position)].
+
+    The relative term (goal minus the object's xyz, obs[:, :3]) makes "how far is the block from
+    the sub-goal" a direct input instead of something each MLP must learn to subtract.
+    """
+
+    def __init__(self, obs_dim: int, goal_dim: int) -> None:
+        super().__init__()
+        self.goal_dim = goal_dim
+        self.obs_norm = Normalizer(obs_dim)
+        self.goal_norm = Normalizer(goal_dim)
+        self.rel_norm = Normalizer(goal_dim)
+        self.out_dim = obs_dim + 2 * goal_dim
+
+    def update(self, obs: torch.Tensor, goal: torch.Tensor) -> None:
+        self.obs_norm.update(obs)
+        self.goal_norm.update(goal)
+        self.rel_norm.update(goal - obs[..., : self.goal_dim])
+
+    def forward(self, obs: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        rel = goal - obs[..., : self.goal_dim]
+        return torch.cat([self.obs_norm(obs), self.goal_norm(goal), self.rel_norm(rel)], dim=-1)
+
+
+class Actor(nn.Module):
+    """Tanh-squashed Gaussian policy pi(a | o, g); actions in [-1, 1]^act_dim."""
+
+    def __init__(self, obs_dim: int, goal_dim: int, act_dim: int, hidden: int) -> None:
+        super().__init__()
+        self.inputs = GoalInput(obs_dim, goal_dim)
+        self.net = mlp(self.inputs.out_dim, 2 * act_dim, hidden)
+
+    def forward(
+        self, obs: torch.Tensor, goal: torch.Tensor, deterministic: bool = False
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Returns (action, log-probability of it), shapes (B, act_dim) and (B,)."""
+        mean, log_std = self.net(self.inputs(obs, goal)).chunk(2, dim=-1)
+        log_std = torch.clamp(log_std, LOG_STD_MIN, LOG_STD_MAX)
+        std = log_std.exp()
+        pre = mean if deterministic else mean + std * torch.randn_like(mean)
+        action = torch.tanh(pre)
+        normal_logp = (-0.5 * ((pre - mean) / std) ** 2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+        squash = (2 * (math.log(2) - pre - nn.functional.softplus(-2 * pre))).sum(-1)
+        return action, normal_logp - squash
+
+
+class Critic(nn.Module):
+    """Q(o, g, a): one scalar per row; SAC keeps two and their targets."""
+
+    def __init__(self, obs_dim: int, goal_dim: int, act_dim: int, hidden: int) -> None:
+        super().__init__()
+        self.inputs = GoalInput(obs_dim, goal_dim)
+        self.net = mlp(self.inputs.out_dim + act_dim, 1, hidden)
+
+    def forward(self, obs: torch.Tensor, goal: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return self.net(torch.cat([self.inputs(obs, goal), action], dim=-1)).squeeze(-1)
+
+
+class MetaQ(nn.Module):
+    """The meta policy's Q(o_t, o_g): value of choosing demo frame o_g as the next sub-goal."""
+
+    def __init__(self, obs_dim: int, goal_dim: int, hidden: int) -> None:
+        super().__init__()
+        self.inputs = GoalInput(obs_dim, goal_dim)
+        self.net = mlp(self.inputs.out_dim, 1, hidden)
+
+    def forward(self, obs: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        return self.net(self.inputs(obs, goal)).squeeze(-1)

@@ -1,0 +1,112 @@
+"""Checkpoints: everything needed to resume a run exactly, written atomically.
+
+Layout of `<run>/checkpoint/`:
+- `weights.safetensors`: every parameter and buffer (including target networks, normalisers);
+- `optim.pt`: optimiser states and the torch RNG (read back with `weights_only=True`);
+- `replay.npz`: both replays as plain arrays (`allow_pickle=False`);
+- `state.json`: counters and the numpy RNG state; `config.json`: the run's `TrainConfig`.
+A checkpoint is written into a temporary sibling folder and renamed into place, so a crash
+leaves either the old checkpoint or the new one, never a mix.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+
+from silo.agent import SiloAgent
+from silo.config import TrainConfig
+
+WEIGHTS = "weights.safetensors"
+CONFIG = "config.json"
+
+
+class CheckpointError(ValueError):
+    def __init__(self, path: Path | str, problem: str) -> None:
+        super().__init__(f"{path}: {problem}")
+
+
+def _write_dir(final: Path, write: Any) -> None:
+    final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", dir=final.parent))
+    try:
+        write(tmp)
+        old = final.with_name(final.name + ".old")
+        if final.exists():
+            if old.exists():
+                shutil.rmtree(old)
+            os.replace(final, old)
+        os.replace(tmp, final)
+        if old.exists():
+            shutil.rmtree(old)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def save_checkpoint(agent: SiloAgent, final: Path, extra: dict[str, Any] | None = None) -> None:
+    def write(tmp: Path) -> None:
+        save_file(agent.weights(), str(tmp / WEIGHTS))
+        torch.save(agent.optimizer_state(), tmp / "optim.pt")
+        arrays = {f"low.{k}": v for k, v in agent.low_replay.state().items()}
+        arrays.update({f"meta.{k}": v for k, v in agent.meta_replay.state().items()})
+        np.savez(tmp / "replay.npz", **arrays)  # type: ignore[arg-type]
+        (tmp / "state.json").write_text(json.dumps({**agent.counters(), **(extra or {})}))
+        (tmp / CONFIG).write_text(json.dumps(agent.cfg.to_dict(), indent=2))
+
+    _write_dir(final, write)
+
+
+def save_release(agent: SiloAgent, final: Path, info: dict[str, Any]) -> None:
+    """Small inference-only release: config, actor + meta Q weights, and a README-able info."""
+
+    def write(tmp: Path) -> None:
+        save_file(agent.inference_weights(), str(tmp / WEIGHTS))
+        (tmp / CONFIG).write_text(json.dumps(agent.cfg.to_dict(), indent=2))
+        (tmp / "info.json").write_text(json.dumps(info, indent=2))
+
+    _write_dir(final, write)
+
+
+def read_config(path: Path) -> TrainConfig:
+    cfg_path = path / CONFIG
+    if not cfg_path.is_file():
+        raise CheckpointError(path, f"no {CONFIG} (not a silo checkpoint)")
+    try:
+        return TrainConfig.from_dict(json.loads(cfg_path.read_text()))
+    except (json.JSONDecodeError, ValueError, TypeError) as exc:
+        raise CheckpointError(cfg_path, f"bad config: {exc}") from exc
+
+
+def load_weights(agent: SiloAgent, path: Path) -> None:
+    """Load full or inference-only weights into `agent` (the missing training parts stay as built)."""
+    try:
+        weights = load_file(str(path / WEIGHTS))
+    except Exception as exc:  # safetensors raises several types for a bad file
+        raise CheckpointError(path / WEIGHTS, f"unreadable weights: {exc}") from exc
+    full = any(k.startswith("low.q1.") for k in weights)
+    try:
+        agent.load_weights(weights, strict=full)
+    except RuntimeError as exc:
+        raise CheckpointError(path / WEIGHTS, f"weights do not fit the config: {exc}") from exc
+
+
+def load_checkpoint(agent: SiloAgent, path: Path) -> dict[str, Any]:
+    """Restore weights, optimisers, replays, counters and RNGs; returns state.json."""
+    load_weights(agent, path)
+    agent.load_optimizer_state(torch.load(path / "optim.pt", weights_only=True))
+    with np.load(path / "replay.npz", allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    agent.low_replay.load_state({k[4:]: v for k, v in arrays.items() if k.startswith("low.")})
+    agent.meta_replay.load_state({k[5:]: v for k, v in arrays.items() if k.startswith("meta.")})
+    state: dict[str, Any] = json.loads((path / "state.json").read_text())
+    agent.load_counters(state)
+    return state

@@ -1,0 +1,103 @@
+"""The `silo` command line: `silo demos ...`, `silo train ...`, `silo eval ...`.
+
+Errors a user can fix (a bad file, a bad config value) print `error: ...` and exit 2, with no
+traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from silo.config import TrainConfig, field_help
+
+
+def _add_config_flags(parser: argparse.ArgumentParser) -> None:
+    helps = field_help()
+    for f in dataclasses.fields(TrainConfig):
+        default = getattr(TrainConfig(), f.name)
+        flag = "--" + f.name.replace("_", "-")
+        parser.add_argument(flag, type=type(default), default=None, help=f"{helps.get(f.name, '')} (default: {default})")
+
+
+def _config_from_args(args: argparse.Namespace) -> TrainConfig:
+    values = {f.name: getattr(args, f.name) for f in dataclasses.fields(TrainConfig) if getattr(args, f.name) is not None}
+    task = values.get("task", TrainConfig.task)
+    values.setdefault("train_demos", f"data/{task}-train.h5")
+    values.setdefault("eval_demos", f"data/{task}-test.h5")
+    return TrainConfig(**values)
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from silo.train import train
+
+    out = Path(args.out)
+    if args.resume:
+        from silo.checkpoint import read_config
+
+        cfg = read_config(out / "checkpoint")
+        if args.steps is not None:
+            cfg = dataclasses.replace(cfg, steps=args.steps)
+    else:
+        cfg = _config_from_args(args)
+    result = train(cfg, out, resume=args.resume, progress=not args.no_progress)
+    print(json.dumps({k: result[k] for k in ("success_rate", "coverage", "subgoal_reach_rate", "num_demos")}))
+    return 0
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    from silo.evaluate_cli import run_eval
+
+    result = run_eval(Path(args.checkpoint), args.demos, args.num, keep_paths=args.paths)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(f"success_rate {result['success_rate']:.3f}  coverage {result['coverage']:.3f}  "
+              f"({result['num_demos']} demonstrations)")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from silo.demos.cli import add_demos_subparser
+
+    parser = argparse.ArgumentParser(prog="silo", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    add_demos_subparser(sub)
+
+    train_p = sub.add_parser("train", help="train SILO in one process")
+    _add_config_flags(train_p)
+    train_p.add_argument("--out", required=True, help="run folder (metrics, TensorBoard, checkpoints)")
+    train_p.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
+    train_p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    train_p.set_defaults(func=cmd_train)
+
+    eval_p = sub.add_parser("eval", help="evaluate a checkpoint on held-out demonstrations")
+    eval_p.add_argument("--checkpoint", required=True, help="a run's checkpoint folder or a release folder")
+    eval_p.add_argument("--demos", default=None, help="demo file (default: the config's eval_demos)")
+    eval_p.add_argument("--num", type=int, default=None, help="evaluate the first N demonstrations")
+    eval_p.add_argument("--json", action="store_true", help="print JSON")
+    eval_p.add_argument("--paths", action="store_true", help="include per-episode sub-goals and block paths")
+    eval_p.set_defaults(func=cmd_eval)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        code: Any = args.func(args)
+    except (ValueError, FileNotFoundError, FileExistsError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    return int(code or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,135 @@
+"""One frozen, typed experiment config, shared by the local and the distributed runners.
+
+Defaults follow the paper's Table 2. Each field's docstring (the string literal after it)
+becomes its `silo train` help text; `TrainConfig.from_dict` checks names, types and ranges so
+a bad value fails with the field's name.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import inspect
+from dataclasses import dataclass, fields
+from typing import Any
+
+META_CHOICES = ("learned", "sequential", "random-skip")
+TASK_CHOICES = ("obstacle-push", "pick-and-place")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything that decides a training run; saved as `config.json` beside each checkpoint."""
+
+    task: str = "obstacle-push"
+    """Task name: obstacle-push or pick-and-place."""
+    meta: str = "learned"
+    """Meta policy: learned (double DQN, Eq. 1), sequential or random-skip."""
+    seed: int = 0
+    """Seed of every random generator of the run."""
+    steps: int = 200_000
+    """Environment steps to train for."""
+    train_demos: str = "data/obstacle-push-train.h5"
+    """Training demonstrations (HDF5 made by `silo demos generate`)."""
+    eval_demos: str = "data/obstacle-push-test.h5"
+    """Held-out demonstrations used for periodic evaluation."""
+    meta_window: int = 5
+    """w: the meta policy picks among the next w demonstration frames."""
+    meta_gamma: float = 0.99
+    """Meta reward decay gamma_m of Eq. 1 (also the meta DQN discount)."""
+    epsilon_decay: float = 0.005
+    """Per-episode decay of the meta policy's epsilon: eps = max(eps_min, (1 - decay)^episodes)."""
+    epsilon_min: float = 0.05
+    """Floor of the meta policy's epsilon while training."""
+    threshold_m: float = 0.02
+    """Sub-goal success threshold on the embedding (metres)."""
+    hidden: int = 128
+    """Hidden units of every 2-layer MLP."""
+    lr: float = 3e-4
+    """Adam learning rate of all networks."""
+    batch_size: int = 256
+    """Mini-batch size of every update."""
+    updates_per_episode: int = 50
+    """Gradient steps of each learner after each rollout."""
+    gamma: float = 0.99
+    """Low-level SAC discount."""
+    tau: float = 0.005
+    """Target smoothing coefficient."""
+    reward_scale: float = 1.0
+    """SAC reward scale."""
+    her_p: float = 0.8
+    """Probability of relabeling a sampled goal with a future achieved goal (HER 'future')."""
+    replay_episodes: int = 100_000
+    """Capacity of each replay in episodes."""
+    warmup_episodes: int = 20
+    """Episodes collected before the first update."""
+    random_action_episodes: int = 20
+    """Episodes of uniformly random low-level actions at the start (exploration)."""
+    eval_every: int = 10_000
+    """Environment steps between held-out evaluations."""
+    eval_num: int = 20
+    """Held-out demonstrations per periodic evaluation (the final one uses them all)."""
+    checkpoint_every: int = 10_000
+    """Environment steps between checkpoints."""
+    torch_threads: int = 1
+    """torch.set_num_threads for this process."""
+
+    def __post_init__(self) -> None:
+        checks: list[tuple[bool, str]] = [
+            (self.task in TASK_CHOICES, f"task must be one of {TASK_CHOICES}"),
+            (self.meta in META_CHOICES, f"meta must be one of {META_CHOICES}"),
+            (self.steps > 0, "steps must be > 0"),
+            (1 <= self.meta_window <= 50, "meta_window must be in [1, 50]"),
+            (0.0 < self.meta_gamma <= 1.0, "meta_gamma must be in (0, 1]"),
+            (0.0 <= self.epsilon_decay < 1.0, "epsilon_decay must be in [0, 1)"),
+            (0.0 <= self.epsilon_min <= 1.0, "epsilon_min must be in [0, 1]"),
+            (self.threshold_m > 0.0, "threshold_m must be > 0"),
+            (self.hidden > 0, "hidden must be > 0"),
+            (self.lr > 0.0, "lr must be > 0"),
+            (self.batch_size > 0, "batch_size must be > 0"),
+            (self.updates_per_episode >= 0, "updates_per_episode must be >= 0"),
+            (0.0 < self.gamma < 1.0, "gamma must be in (0, 1)"),
+            (0.0 < self.tau <= 1.0, "tau must be in (0, 1]"),
+            (0.0 <= self.her_p <= 1.0, "her_p must be in [0, 1]"),
+            (self.replay_episodes > 0, "replay_episodes must be > 0"),
+            (self.eval_every > 0, "eval_every must be > 0"),
+            (self.eval_num > 0, "eval_num must be > 0"),
+            (self.checkpoint_every > 0, "checkpoint_every must be > 0"),
+            (self.torch_threads > 0, "torch_threads must be > 0"),
+        ]
+        for ok, message in checks:
+            if not ok:
+                field = message.split(" ", 1)[0]
+                raise ValueError(f"config field {field!r}: {message} (got {getattr(self, field)!r})")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
+        """Build from a dict (e.g. config.json), rejecting unknown fields and wrong types."""
+        known = {f.name: f for f in fields(cls)}
+        unknown = sorted(set(data) - set(known))
+        if unknown:
+            raise ValueError(f"unknown config field(s): {', '.join(unknown)}")
+        for name, value in data.items():
+            expected = type(getattr(cls(), name))
+            if expected is float and isinstance(value, int) and not isinstance(value, bool):
+                value = float(value)
+            if not isinstance(value, expected) or isinstance(value, bool) != (expected is bool):
+                raise ValueError(f"config field {name!r}: expected {expected.__name__}, got {value!r}")
+        return cls(**{k: (float(v) if type(getattr(cls(), k)) is float else v) for k, v in data.items()})
+
+
+def field_help() -> dict[str, str]:
+    """Field name -> docstring, read from this module's source (used for CLI help)."""
+    source = inspect.getsource(TrainConfig)
+    body = ast.parse(source).body[0]
+    assert isinstance(body, ast.ClassDef)
+    docs: dict[str, str] = {}
+    items = body.body
+    for node, nxt in zip(items, items[1:], strict=False):
+        if isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
+            if isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant):
+                docs[node.target.id] = str(nxt.value.value)
+    return docs

@@ -1,0 +1,29 @@
+"""SILO's tasks, registered with Gymnasium on import.
+
+`make_task("obstacle-push")` or `gymnasium.make("silo/ObstaclePush-v0")` give the same env.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+
+TASK_IDS = {
+    "obstacle-push": "silo/ObstaclePush-v0",
+    "pick-and-place": "silo/PickAndPlace-v0",
+}
+
+for _name, _cls in (("silo/ObstaclePush-v0", "ObstaclePushEnv"), ("silo/PickAndPlace-v0", "PickAndPlaceEnv")):
+    if _name not in gym.registry:
+        gym.register(id=_name, entry_point=f"silo.envs.tasks:{_cls}", disable_env_checker=True)
+
+
+def make_task(task: str, **kwargs: Any) -> Any:
+    """The unwrapped task env for a task name (`obstacle-push`, `pick-and-place`)."""
+    if task not in TASK_IDS:
+        raise ValueError(f"unknown task {task!r}; expected one of {sorted(TASK_IDS)}")
+    from silo.envs.tasks import ObstaclePushEnv, PickAndPlaceEnv
+
+    cls = {"obstacle-push": ObstaclePushEnv, "pick-and-place": PickAndPlaceEnv}[task]
+    return cls(**kwargs)

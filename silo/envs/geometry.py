@@ -1,0 +1,84 @@
+"""Task geometry in world metres, shared by the learner's tasks and the demonstrators.
+
+One place for the numbers of paper App. A.1-A.2 as this implementation reads them, so that the
+Sawyer tasks (`silo.envs.tasks`) and the Baxter demonstrations (`silo.demos.baxter`) cannot
+disagree. Frame: table centre at (0, 0), table top at `TABLE_TOP_Z`, +x ahead of the robot,
++y to its left. "Height" means the block centre's height above the table top.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from silo.envs.scene import BLOCK_HALF_SIZE, OBSTACLE_HALF_SIZE, TABLE_TOP_Z
+
+__all__ = [
+    "BLOCK_HALF_SIZE",
+    "OBSTACLE_HALF_SIZE",
+    "TABLE_TOP_Z",
+    "BLOCK_REST_Z",
+    "PUSH_START_RADIUS_M",
+    "PUSH_OBSTACLE_AHEAD_M",
+    "PUSH_GOAL_CENTER_XY",
+    "PUSH_GOAL_X_RANGE",
+    "PUSH_GOAL_Y_RANGE",
+    "PICK_MILESTONE_ABS_Y_RANGE",
+    "PICK_MILESTONE_X_RANGE",
+    "PICK_TARGET_X_RANGE",
+    "PICK_TARGET_Y_RANGE",
+    "PICK_HEIGHT_RANGE",
+    "PICK_REACH_Y_DEFAULT",
+    "DEMO_FRAME_SPACING_M",
+    "SUBGOAL_THRESHOLD_M",
+    "pick_reach_box",
+    "push_obstacle_center",
+]
+
+BLOCK_REST_Z = TABLE_TOP_Z + float(BLOCK_HALF_SIZE[2])
+"""World z of the block centre resting on the table."""
+
+SUBGOAL_THRESHOLD_M = 0.02
+"""A sub-goal is reached when the block is within 2 cm of the demo frame (paper Sec. 4)."""
+
+DEMO_FRAME_SPACING_M = 0.025
+"""Demonstrations keep one frame per 2.5 cm of block travel (the demonstrator's own pace is
+irrelevant to the learner): the obstacle then hides 2-4 consecutive frames, which a meta window
+of 5 can skip, as the paper's tasks need."""
+
+# --- Obstacle push (App. A.1) -------------------------------------------------------------
+PUSH_START_RADIUS_M = 0.02
+"""The block starts uniformly in a 2 cm-radius disc around the table centre."""
+PUSH_OBSTACLE_AHEAD_M = 0.16
+"""The obstacle's centre is 0.16 m ahead (+x) of the table centre (the block's mean start)."""
+PUSH_GOAL_CENTER_XY = (0.25, 0.0)
+PUSH_GOAL_X_RANGE = (0.22, 0.30)
+"""Goal x: around 0.25, kept past the obstacle (whose far face is at x = 0.18) so that the goal
+itself is always reachable."""
+PUSH_GOAL_Y_RANGE = (-0.10, 0.10)
+"""Goal y: 0 with the paper's randomness of 0.1."""
+
+
+def push_obstacle_center() -> np.ndarray:
+    """World xyz of the obstacle's centre (it rests on the table)."""
+    return np.array([PUSH_OBSTACLE_AHEAD_M, 0.0, TABLE_TOP_Z + float(OBSTACLE_HALF_SIZE[2])])
+
+
+# --- Pick-and-place (App. A.2) ------------------------------------------------------------
+PICK_HEIGHT_RANGE = (0.06, 0.07)
+"""Both milestones hold the block 6-7 cm above the table top."""
+PICK_MILESTONE_ABS_Y_RANGE = (0.15, 0.18)
+"""The lateral milestone: |y| > 0.14 m, to the left or right (the paper's |x| > 0.14)."""
+PICK_MILESTONE_X_RANGE = (0.0, 0.04)
+PICK_TARGET_Y_RANGE = (-0.05, 0.05)
+"""The final target area, lateral coordinate U(-0.05, 0.05) (the paper's x)."""
+PICK_TARGET_X_RANGE = (0.06, 0.10)
+PICK_REACH_Y_DEFAULT = 0.10
+"""The Sawyer's lateral reach |y| <= 0.10 m (the paper's red planes): the milestone is >= 5 cm
+outside it, more than the 2 cm threshold, while the target area is inside."""
+
+
+def pick_reach_box(reach_y: float = PICK_REACH_Y_DEFAULT) -> tuple[np.ndarray, np.ndarray]:
+    """The box (low xyz, high xyz) the Sawyer's gripper is held in for Pick-and-place."""
+    low = np.array([-0.20, -reach_y, TABLE_TOP_Z])
+    high = np.array([0.20, reach_y, TABLE_TOP_Z + 0.25])
+    return low, high

@@ -1,0 +1,165 @@
+"""The robosuite scene shared by the Obstacle push and Pick-and-place tasks.
+
+`TableScene` is a `ManipulationEnv` holding one block on a table, optionally a fixed obstacle,
+and any one robosuite robot (a Sawyer learner, or a Baxter demonstrator). It knows nothing of
+goals or sub-goals: the Gymnasium tasks in `silo.envs.tasks` and the demonstrators in
+`silo.demos.baxter` drive it through `step` with the robot's controller action.
+
+All positions are world metres. The table top is at `TABLE_TOP_Z`; the table centre is at
+(0, 0). +x points away from the robot base ("ahead"), +y to the robot's left.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from typing import Any
+
+import numpy as np
+from robosuite.controllers import load_composite_controller_config
+from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
+from robosuite.models.arenas import TableArena
+from robosuite.models.objects import BoxObject
+from robosuite.models.tasks import ManipulationTask
+from robosuite.utils.mjcf_utils import CustomMaterial
+from robosuite.utils.observables import Observable, sensor
+from robosuite.utils.transform_utils import convert_quat
+
+TABLE_OFFSET = np.array([0.0, 0.0, 0.8])
+TABLE_TOP_Z = float(TABLE_OFFSET[2])
+TABLE_FULL_SIZE = (0.8, 0.8, 0.05)
+BLOCK_HALF_SIZE = np.array([0.02, 0.02, 0.02])
+"""The block is a 4 cm cube (half-sizes in metres)."""
+OBSTACLE_HALF_SIZE = np.array([0.02, 0.02, 0.01])
+"""The obstacle is 0.04 x 0.04 x 0.02 m (paper App. A.1)."""
+
+
+def osc_position_config(robot: str, kp: float = 300.0) -> dict[str, Any]:
+    """Composite controller config driving every arm of `robot` with OSC position control.
+
+    kp=300 moves the gripper about 1.4 cm per 20 Hz control step at full action (kp=150 moves
+    only 0.1-0.9 cm, too slow for a 50-step episode).
+    """
+    config = load_composite_controller_config(robot=robot)
+    for part in config["body_parts"].values():
+        if isinstance(part, dict) and part.get("type") == "OSC_POSE":
+            part.update(
+                type="OSC_POSITION",
+                output_max=[0.05, 0.05, 0.05],
+                output_min=[-0.05, -0.05, -0.05],
+                kp=kp,
+            )
+    return config
+
+
+class TableScene(ManipulationEnv):
+    """A block (and optionally an obstacle) on a table in front of one robot.
+
+    The block pose is set by `place_block`, never sampled by robosuite, so that the caller's
+    seeded generator alone decides every episode (`deterministic_reset` is on).
+    """
+
+    def __init__(
+        self,
+        robot: str = "Sawyer",
+        obstacle_center_xy: tuple[float, float] | None = None,
+        kp: float = 300.0,
+        control_freq: int = 20,
+        horizon: int = 10_000,
+        **kwargs: Any,
+    ) -> None:
+        self.obstacle_center_xy = obstacle_center_xy
+        self._block_init = np.concatenate([TABLE_OFFSET + [0, 0, BLOCK_HALF_SIZE[2]], [1, 0, 0, 0]])
+        super().__init__(
+            robots=robot,
+            controller_configs=osc_position_config(robot, kp),
+            initialization_noise=None,
+            use_camera_obs=False,
+            has_renderer=False,
+            has_offscreen_renderer=kwargs.pop("has_offscreen_renderer", False),
+            control_freq=control_freq,
+            horizon=horizon,
+            ignore_done=True,
+            hard_reset=False,
+            **kwargs,
+        )
+        self.deterministic_reset = False
+
+    # -- robosuite hooks -------------------------------------------------------------------
+    def reward(self, action: Any = None) -> float:  # noqa: ARG002 - no task reward (App. A)
+        return 0.0
+
+    def _load_model(self) -> None:
+        super()._load_model()
+        robot_model = self.robots[0].robot_model
+        robot_model.set_base_xpos(robot_model.base_xpos_offset["table"](TABLE_FULL_SIZE[0]))
+        arena = TableArena(
+            table_full_size=TABLE_FULL_SIZE, table_friction=(1.0, 5e-3, 1e-4), table_offset=TABLE_OFFSET
+        )
+        arena.set_origin([0, 0, 0])
+        wood = CustomMaterial(
+            texture="WoodRed",
+            tex_name="redwood",
+            mat_name="redwood_mat",
+            tex_attrib={"type": "cube"},
+            mat_attrib={"texrepeat": "1 1", "specular": "0.4", "shininess": "0.1"},
+        )
+        self.block = BoxObject(
+            name="block",
+            size=BLOCK_HALF_SIZE.tolist(),
+            rgba=[1, 0, 0, 1],
+            material=wood,
+            density=200.0,
+            friction=(1.0, 5e-3, 1e-4),
+        )
+        objects = [self.block]
+        if self.obstacle_center_xy is not None:
+            self.obstacle = BoxObject(
+                name="obstacle",
+                size=OBSTACLE_HALF_SIZE.tolist(),
+                rgba=[0.2, 0.2, 0.8, 1],
+                joints=None,
+            )
+            objects.append(self.obstacle)
+        self.model = ManipulationTask(
+            mujoco_arena=arena,
+            mujoco_robots=[robot.robot_model for robot in self.robots],
+            mujoco_objects=objects,
+        )
+        if self.obstacle_center_xy is not None:
+            x, y = self.obstacle_center_xy
+            body = self.model.worldbody.find(f"./body[@name='{self.obstacle.root_body}']")
+            body.set("pos", f"{x} {y} {TABLE_TOP_Z + OBSTACLE_HALF_SIZE[2]}")
+
+    def _setup_references(self) -> None:
+        super()._setup_references()
+        self.block_body_id = self.sim.model.body_name2id(self.block.root_body)
+
+    def _setup_observables(self) -> OrderedDict[str, Observable]:
+        observables = super()._setup_observables()
+
+        @sensor(modality="object")
+        def block_pos(obs_cache: dict[str, Any]) -> np.ndarray:
+            return np.array(self.sim.data.body_xpos[self.block_body_id])
+
+        @sensor(modality="object")
+        def block_quat(obs_cache: dict[str, Any]) -> np.ndarray:
+            return convert_quat(np.array(self.sim.data.body_xquat[self.block_body_id]), to="xyzw")
+
+        for s in (block_pos, block_quat):
+            observables[s.__name__] = Observable(name=s.__name__, sensor=s, sampling_rate=self.control_freq)
+        return observables
+
+    def _reset_internal(self) -> None:
+        super()._reset_internal()
+        self.sim.data.set_joint_qpos(self.block.joints[0], self._block_init)
+
+    # -- API used by tasks and demonstrators ---------------------------------------------------
+    def set_block_init(self, xyz: np.ndarray) -> None:
+        """Set where the block is placed (upright) by the next `reset`."""
+        self._block_init = np.concatenate([np.asarray(xyz, dtype=float), [1.0, 0.0, 0.0, 0.0]])
+
+    def block_pose(self) -> np.ndarray:
+        """The block's world position (3, metres) and quaternion (4, w-x-y-z): shape (7,)."""
+        pos = np.array(self.sim.data.body_xpos[self.block_body_id])
+        quat = np.array(self.sim.data.body_xquat[self.block_body_id])
+        return np.concatenate([pos, quat])

@@ -1,0 +1,44 @@
+"""`silo eval`: load a checkpoint (full or release) and evaluate it on held-out demonstrations."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from silo.agent import SiloAgent
+from silo.checkpoint import load_weights, read_config
+from silo.demos import load_demos
+from silo.envs import make_task
+from silo.evaluate import evaluate
+
+
+def _resolve(path: Path) -> Path:
+    """Accept a run folder (with checkpoint/), a checkpoint folder or a release folder."""
+    if (path / "checkpoint" / "config.json").is_file():
+        return path / "checkpoint"
+    return path
+
+
+def run_eval(checkpoint: Path, demos: str | None, num: int | None, keep_paths: bool = False) -> dict[str, Any]:
+    path = _resolve(checkpoint)
+    cfg = read_config(path)
+    torch.set_num_threads(cfg.torch_threads)
+    demo_list = load_demos(demos or cfg.eval_demos)
+    if num is not None:
+        if num <= 0:
+            raise ValueError(f"--num must be > 0 (got {num})")
+        demo_list = demo_list[:num]
+    env = make_task(cfg.task)
+    try:
+        agent = SiloAgent(cfg, env.observation_space.shape[0], env.action_space.shape[0], env.max_episode_steps)
+        load_weights(agent, path)
+        result = evaluate(
+            env, [d.positions for d in demo_list], agent.meta, agent.low,
+            window_size=cfg.meta_window, threshold_m=cfg.threshold_m, seed=cfg.seed, keep_paths=keep_paths,
+        )
+    finally:
+        env.close()
+    result.update(task=cfg.task, meta=cfg.meta, checkpoint=str(checkpoint))
+    return result

@@ -1,0 +1,125 @@
+"""The local, single-process SILO runner: the readable reference the distributed one matches.
+
+Loop: pick a training demonstration, run Algorithm 1 (`rollout`), store the episode, do
+`updates_per_episode` gradient steps of each learner; evaluate on held-out demonstrations
+every `eval_every` env steps and checkpoint every `checkpoint_every` steps and at the end.
+`--resume` restores the last checkpoint (weights, optimisers, replays, RNGs, counters) and
+continues exactly as an uninterrupted run would.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from silo.agent import SiloAgent
+from silo.checkpoint import load_checkpoint, save_checkpoint
+from silo.config import TrainConfig
+from silo.demos import load_demos
+from silo.envs import make_task
+from silo.evaluate import evaluate
+from silo.rollout import rollout
+
+
+class MetricsLog:
+    """Namespaced scalars to TensorBoard and to `metrics.csv` (one row per evaluation)."""
+
+    def __init__(self, out: Path) -> None:
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.tb = SummaryWriter(str(out / "tb"))
+        self.csv_path = out / "metrics.csv"
+
+    def scalars(self, step: int, values: dict[str, float]) -> None:
+        for k, v in values.items():
+            self.tb.add_scalar(k, v, step)
+
+    def row(self, values: dict[str, Any]) -> None:
+        new = not self.csv_path.exists()
+        with self.csv_path.open("a", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(values))
+            if new:
+                w.writeheader()
+            w.writerow(values)
+
+    def close(self) -> None:
+        self.tb.close()
+
+
+def train(cfg: TrainConfig, out: Path, resume: bool = False, progress: bool = True) -> dict[str, Any]:
+    """Train until `cfg.steps` env steps; returns the final held-out evaluation."""
+    torch.set_num_threads(cfg.torch_threads)
+    out.mkdir(parents=True, exist_ok=True)
+    train_demos = [d.positions for d in load_demos(cfg.train_demos)]
+    eval_demos = [d.positions for d in load_demos(cfg.eval_demos)]
+    env = make_task(cfg.task)
+    agent = SiloAgent(cfg, env.observation_space.shape[0], env.action_space.shape[0], env.max_episode_steps)
+    ckpt = out / "checkpoint"
+    if resume:
+        load_checkpoint(agent, ckpt)
+    elif ckpt.exists():
+        raise FileExistsError(f"{out} already holds a run; pass --resume to continue it or pick another --out")
+    (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
+    log = MetricsLog(out)
+    recent: deque[tuple[int, int, bool]] = deque(maxlen=50)
+    next_eval = (agent.env_steps // cfg.eval_every + 1) * cfg.eval_every
+    next_ckpt = (agent.env_steps // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+    bar = tqdm(total=cfg.steps, initial=agent.env_steps, disable=not progress, unit="step", smoothing=0.05)
+    start, start_steps = time.monotonic(), agent.env_steps
+    stats: dict[str, float] = {}
+
+    def run_eval(num: int) -> dict[str, Any]:
+        result = evaluate(
+            env, eval_demos[:num], agent.meta, agent.low,
+            window_size=cfg.meta_window, threshold_m=cfg.threshold_m, seed=cfg.seed,
+        )
+        rate = (agent.env_steps - start_steps) / max(time.monotonic() - start, 1e-9)
+        row = {
+            "env_steps": agent.env_steps, "episodes": agent.episodes, "updates": agent.updates,
+            "wall_s": round(time.monotonic() - start, 1), "steps_per_s": round(rate, 1),
+            "success_rate": result["success_rate"], "coverage": result["coverage"],
+            "subgoal_reach_rate": result["subgoal_reach_rate"], "mean_skip": result["mean_skip"],
+            "train_subgoal_success": float(np.mean([r[1] / max(r[0], 1) for r in recent])) if recent else 0.0,
+            "train_success": float(np.mean([r[2] for r in recent])) if recent else 0.0,
+            **{k: round(v, 5) for k, v in stats.items()},
+        }
+        log.row(row)
+        log.scalars(agent.env_steps, {f"eval/{k}": float(v) for k, v in row.items() if k.startswith(("succ", "cov", "sub", "mean"))})
+        return result
+
+    while agent.env_steps < cfg.steps:
+        demo = train_demos[int(agent.rng.integers(len(train_demos)))]
+        res = rollout(
+            env, demo, agent.meta, agent.low, window_size=cfg.meta_window, threshold_m=cfg.threshold_m,
+            greedy=False, rng=agent.rng, seed=int(agent.rng.integers(2**31)), random_actions=agent.exploring(),
+        )
+        agent.observe(res)
+        recent.append((len(res.chosen), res.subgoals_reached, res.success))
+        if agent.ready():
+            stats = agent.update()
+        bar.update(res.env_steps)
+        if agent.episodes % 10 == 0:
+            sub = np.mean([r[1] / max(r[0], 1) for r in recent])
+            bar.set_postfix(sub_ok=f"{sub:.2f}", ok=f"{np.mean([r[2] for r in recent]):.2f}")
+            log.scalars(agent.env_steps, {**stats, "rollout/subgoal_success": float(sub), "rollout/episodes": agent.episodes})
+        if agent.env_steps >= next_eval:
+            next_eval += cfg.eval_every
+            run_eval(cfg.eval_num)
+        if agent.env_steps >= next_ckpt:
+            next_ckpt += cfg.checkpoint_every
+            save_checkpoint(agent, ckpt)
+    bar.close()
+    final = run_eval(len(eval_demos))
+    save_checkpoint(agent, ckpt)
+    (out / "final_eval.json").write_text(json.dumps(final, indent=2))
+    log.close()
+    env.close()
+    return final
