@@ -9,7 +9,7 @@ import torch
 
 from silo.agent import SiloAgent
 from silo.checkpoint import load_weights, read_config
-from silo.demos import load_demos
+from silo.demos.format import load_demos
 from silo.envs import make_task
 from silo.evaluate import evaluate
 

@@ -23,7 +23,6 @@ from tqdm import tqdm
 from silo.agent import SiloAgent
 from silo.checkpoint import load_checkpoint, save_checkpoint
 from silo.config import TrainConfig
-from silo.demos import load_demos
 from silo.envs import make_task
 from silo.evaluate import evaluate
 from silo.rollout import rollout
@@ -54,13 +53,28 @@ class MetricsLog:
         self.tb.close()
 
 
-def train(cfg: TrainConfig, out: Path, resume: bool = False, progress: bool = True) -> dict[str, Any]:
-    """Train until `cfg.steps` env steps; returns the final held-out evaluation."""
+def train(
+    cfg: TrainConfig,
+    out: Path,
+    resume: bool = False,
+    progress: bool = True,
+    env: Any = None,
+    train_demos: list[np.ndarray] | None = None,
+    eval_demos: list[np.ndarray] | None = None,
+) -> dict[str, Any]:
+    """Train until `cfg.steps` env steps; returns the final held-out evaluation.
+
+    `env` and the demo position arrays default to `cfg.task` and the config's demo files; tests
+    pass a fake env and fake demos instead.
+    """
     torch.set_num_threads(cfg.torch_threads)
+    if train_demos is None or eval_demos is None:
+        from silo.demos.format import load_demos
+
+        train_demos = train_demos or [d.positions for d in load_demos(cfg.train_demos)]
+        eval_demos = eval_demos or [d.positions for d in load_demos(cfg.eval_demos)]
+    env = make_task(cfg.task) if env is None else env
     out.mkdir(parents=True, exist_ok=True)
-    train_demos = [d.positions for d in load_demos(cfg.train_demos)]
-    eval_demos = [d.positions for d in load_demos(cfg.eval_demos)]
-    env = make_task(cfg.task)
     agent = SiloAgent(cfg, env.observation_space.shape[0], env.action_space.shape[0], env.max_episode_steps)
     ckpt = out / "checkpoint"
     if resume:

@@ -103,9 +103,9 @@ class GoalSAC(nn.Module):
                 for p, tp in zip(net.parameters(), tgt.parameters(), strict=True):
                     tp.mul_(1.0 - self.cfg.tau).add_(p, alpha=self.cfg.tau)
         return {
-            "low/q_loss": float(q_loss),
-            "low/actor_loss": float(actor_loss),
+            "low/q_loss": float(q_loss.detach()),
+            "low/actor_loss": float(actor_loss.detach()),
             "low/alpha": float(alpha),
-            "low/q_mean": float(q1.mean()),
-            "low/entropy": float(-logp.mean()),
+            "low/q_mean": float(q1.detach().mean()),
+            "low/entropy": float(-logp.detach().mean()),
         }
