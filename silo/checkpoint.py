@@ -92,7 +92,7 @@ def load_weights(agent: SiloAgent, path: Path) -> None:
         weights = load_file(str(path / WEIGHTS))
     except Exception as exc:  # safetensors raises several types for a bad file
         raise CheckpointError(path / WEIGHTS, f"unreadable weights: {exc}") from exc
-    full = any(k.startswith("low.q1.") for k in weights)
+    full = any(k.startswith("low.critic.") for k in weights)
     try:
         agent.load_weights(weights, strict=full)
     except RuntimeError as exc:

@@ -115,12 +115,13 @@ class LearnedMeta(nn.Module):
         next_obs, next_cands = torch.as_tensor(batch["next_obs"]), torch.as_tensor(batch["next_cands"])
         next_mask = torch.as_tensor(batch["next_mask"])
         has_next = next_mask.sum(-1) > 0
+        rows = torch.arange(obs.shape[0])
         with torch.no_grad():
             pick = eq1_scores(self._q_window(self.q, next_obs, next_cands), next_mask, self.gamma_m).argmax(-1)
-            q_next = self._q_window(self.q_target, next_obs, next_cands).gather(1, pick[:, None]).squeeze(1)
+            q_next = self.q_target(next_obs, next_cands[rows, pick])
             alive = (1.0 - done) * has_next.float()
             target = reward + self.gamma_m * alive * q_next
-        q = self._q_window(self.q, obs, cands).gather(1, choice[:, None]).squeeze(1)
+        q = self.q(obs, cands[rows, choice])
         loss = nn.functional.smooth_l1_loss(q, target)
         self.opt.zero_grad(set_to_none=True)
         loss.backward()

@@ -95,16 +95,37 @@ class Actor(nn.Module):
         return action, normal_logp - squash
 
 
-class Critic(nn.Module):
-    """Q(o, g, a): one scalar per row; SAC keeps two and their targets."""
+class EnsembleLinear(nn.Module):
+    """`n` independent linear layers applied as one batched matmul: (n, B, in) -> (n, B, out)."""
+
+    def __init__(self, n: int, in_dim: int, out_dim: int) -> None:
+        super().__init__()
+        bound = 1.0 / math.sqrt(in_dim)  # nn.Linear's default initialisation
+        self.weight = nn.Parameter(torch.empty(n, in_dim, out_dim).uniform_(-bound, bound))
+        self.bias = nn.Parameter(torch.empty(n, 1, out_dim).uniform_(-bound, bound))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class TwinCritic(nn.Module):
+    """SAC's two critics Q1, Q2(o, g, a) as one ensemble (one batched matmul per layer).
+
+    Returns (2, B): row 0 is Q1, row 1 is Q2. The input normaliser is shared by both.
+    """
 
     def __init__(self, obs_dim: int, goal_dim: int, act_dim: int, hidden: int) -> None:
         super().__init__()
         self.inputs = GoalInput(obs_dim, goal_dim)
-        self.net = mlp(self.inputs.out_dim + act_dim, 1, hidden)
+        self.net = nn.Sequential(
+            EnsembleLinear(2, self.inputs.out_dim + act_dim, hidden), nn.ReLU(),
+            EnsembleLinear(2, hidden, hidden), nn.ReLU(),
+            EnsembleLinear(2, hidden, 1),
+        )
 
     def forward(self, obs: torch.Tensor, goal: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        return self.net(torch.cat([self.inputs(obs, goal), action], dim=-1)).squeeze(-1)
+        x = torch.cat([self.inputs(obs, goal), action], dim=-1)
+        return self.net(x.unsqueeze(0).expand(2, *x.shape)).squeeze(-1)
 
 
 class MetaQ(nn.Module):

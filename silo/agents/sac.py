@@ -1,6 +1,6 @@
 """Goal-conditioned soft actor-critic (the low-level policy, paper Sec. 3.4 and App. B).
 
-Two critics with Polyak-averaged targets, a tanh-Gaussian actor, and an automatically tuned
+Two critics (one batched ensemble) with Polyak-averaged targets, a tanh-Gaussian actor, and an automatically tuned
 entropy temperature (target entropy -|A|). Rewards are the sparse -1/0 of `EpisodeReplay`,
 multiplied by `reward_scale`; target values are clipped to [-1/(1-gamma), 0], the range of a
 -1-per-step return (HER practice). Input normalisers are updated from inserted episodes only,
@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from silo.agents.networks import Actor, Critic
+from silo.agents.networks import Actor, TwinCritic
 from silo.replay import LowBatch, LowEpisode
 
 
@@ -39,14 +39,12 @@ class GoalSAC(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.actor = Actor(cfg.obs_dim, cfg.goal_dim, cfg.act_dim, cfg.hidden)
-        self.q1 = Critic(cfg.obs_dim, cfg.goal_dim, cfg.act_dim, cfg.hidden)
-        self.q2 = Critic(cfg.obs_dim, cfg.goal_dim, cfg.act_dim, cfg.hidden)
-        self.q1_target = copy.deepcopy(self.q1).requires_grad_(False)
-        self.q2_target = copy.deepcopy(self.q2).requires_grad_(False)
+        self.critic = TwinCritic(cfg.obs_dim, cfg.goal_dim, cfg.act_dim, cfg.hidden)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = nn.Parameter(torch.zeros(()))
         self.target_entropy = -float(cfg.act_dim)
         self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr)
-        self.q_opt = torch.optim.Adam([*self.q1.parameters(), *self.q2.parameters()], lr=cfg.lr)
+        self.q_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.lr)
         self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.lr)
         self.value_min = -1.0 / (1.0 - cfg.gamma) * max(cfg.reward_scale, 1e-8)
 
@@ -55,7 +53,7 @@ class GoalSAC(nn.Module):
         obs = torch.as_tensor(ep.obs[:-1])
         goals = torch.as_tensor(np.concatenate([ep.goals, ep.achieved[1:]]))
         obs2 = torch.cat([obs, obs])
-        for net in (self.actor, self.q1, self.q2, self.q1_target, self.q2_target):
+        for net in (self.actor, self.critic, self.critic_target):
             net.inputs.update(obs2, goals)
 
     @torch.no_grad()
@@ -73,21 +71,19 @@ class GoalSAC(nn.Module):
 
         with torch.no_grad():
             next_a, next_logp = self.actor(next_obs, goals)
-            q_next = torch.min(self.q1_target(next_obs, goals, next_a), self.q2_target(next_obs, goals, next_a))
+            q_next = self.critic_target(next_obs, goals, next_a).min(0).values
             target = rewards + self.cfg.gamma * (1.0 - dones) * (q_next - alpha * next_logp)
             target = torch.clamp(target, min(self.value_min, float(rewards.min())), 0.0)
-        q1, q2 = self.q1(obs, goals, actions), self.q2(obs, goals, actions)
-        q_loss = 0.5 * ((q1 - target) ** 2).mean() + 0.5 * ((q2 - target) ** 2).mean()
+        q = self.critic(obs, goals, actions)
+        q_loss = 0.5 * ((q - target) ** 2).mean(1).sum()
         self.q_opt.zero_grad(set_to_none=True)
         q_loss.backward()
         self.q_opt.step()
 
         new_a, logp = self.actor(obs, goals)
-        self.q1.requires_grad_(False)
-        self.q2.requires_grad_(False)
-        q_pi = torch.min(self.q1(obs, goals, new_a), self.q2(obs, goals, new_a))
-        self.q1.requires_grad_(True)
-        self.q2.requires_grad_(True)
+        self.critic.requires_grad_(False)
+        q_pi = self.critic(obs, goals, new_a).min(0).values
+        self.critic.requires_grad_(True)
         actor_loss = (alpha * logp - q_pi).mean()
         self.actor_opt.zero_grad(set_to_none=True)
         actor_loss.backward()
@@ -99,13 +95,12 @@ class GoalSAC(nn.Module):
         self.alpha_opt.step()
 
         with torch.no_grad():
-            for net, tgt in ((self.q1, self.q1_target), (self.q2, self.q2_target)):
-                for p, tp in zip(net.parameters(), tgt.parameters(), strict=True):
-                    tp.mul_(1.0 - self.cfg.tau).add_(p, alpha=self.cfg.tau)
+            for p, tp in zip(self.critic.parameters(), self.critic_target.parameters(), strict=True):
+                tp.mul_(1.0 - self.cfg.tau).add_(p, alpha=self.cfg.tau)
         return {
             "low/q_loss": float(q_loss.detach()),
             "low/actor_loss": float(actor_loss.detach()),
             "low/alpha": float(alpha),
-            "low/q_mean": float(q1.detach().mean()),
+            "low/q_mean": float(q.detach()[0].mean()),
             "low/entropy": float(-logp.detach().mean()),
         }

@@ -1,0 +1,90 @@
+"""Learner speed: gradient steps/s of the real SILO update against a bare SAC update.
+
+real = sample from the episode replay with HER relabeling + one SAC step + one meta double-DQN
+step (what `SiloAgent.update` does per gradient step); bare = one SAC step on a pre-made
+random batch of the same shapes (no sampling, no HER, no meta). Both run in this process,
+interleaved over several rounds, one torch thread; the figure that matters is the ratio
+real / bare (target >= 0.8). Writes bench/results/learner_speed.json.
+
+    python bench/learner_speed.py [--updates 300] [--rounds 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from silo.agent import SiloAgent
+from silo.config import TrainConfig
+from silo.replay import LowBatch, LowEpisode, MetaTransition
+
+OBS, ACT, T, W = 21, 2, 50, 5
+
+
+def filled_agent(episodes: int = 200) -> SiloAgent:
+    agent = SiloAgent(TrainConfig(meta="learned", updates_per_episode=1), OBS, ACT, T)
+    rng = np.random.default_rng(0)
+    for _ in range(episodes):
+        obs = rng.normal(size=(T + 1, OBS)).astype(np.float32)
+        ag = obs[:, :3] * 0.05
+        ep = LowEpisode(obs=obs, achieved=ag, goals=ag[1:] + 0.01, actions=rng.uniform(-1, 1, (T, ACT)).astype(np.float32))
+        agent.low_replay.add(ep)
+        agent.low.observe(ep)
+        for _ in range(5):
+            c = rng.normal(size=(W, 3)).astype(np.float32)
+            m = np.ones(W, np.float32)
+            agent.meta_replay.add(MetaTransition(obs[0], c, m, int(rng.integers(W)), 1.0, obs[1], c, m, False))
+    return agent
+
+
+def rate(fn, n: int) -> float:
+    start = time.perf_counter()
+    for _ in range(n):
+        fn()
+    return n / (time.perf_counter() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--updates", type=int, default=300)
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--out", default="bench/results/learner_speed.json")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    agent = filled_agent()
+    rng = np.random.default_rng(1)
+    b = agent.low_replay.sample(256, 0.8, rng)
+    bare_batch = LowBatch(*(np.random.default_rng(2).normal(size=x.shape).astype(np.float32) for x in
+                            (b.obs, b.goals, b.actions, b.rewards, b.next_obs, b.dones)))
+    bare_batch = LowBatch(bare_batch.obs, bare_batch.goals, np.tanh(bare_batch.actions), -np.abs(bare_batch.rewards),
+                          bare_batch.next_obs, (bare_batch.dones > 1).astype(np.float32))
+    real_rates, bare_rates, sac_only_rates = [], [], []
+    rate(lambda: agent.update(1), 20)  # warm up
+    for _ in range(args.rounds):
+        real_rates.append(rate(lambda: agent.update(1), args.updates))
+        bare_rates.append(rate(lambda: agent.low.update(bare_batch), args.updates))
+        sac_only_rates.append(rate(lambda: agent.low.update(agent.low_replay.sample(256, 0.8, rng)), args.updates))
+    real, bare, sac_sampled = (statistics.median(x) for x in (real_rates, bare_rates, sac_only_rates))
+    result = {
+        "real_updates_per_s": round(real, 1),
+        "bare_sac_updates_per_s": round(bare, 1),
+        "sampled_sac_updates_per_s": round(sac_sampled, 1),
+        "ratio_real_over_bare": round(real / bare, 3),
+        "ratio_sampled_sac_over_bare": round(sac_sampled / bare, 3),
+        "target_ratio": 0.8,
+        "batch_size": 256, "hidden": 128, "torch_threads": 1, "rounds": args.rounds, "updates_per_round": args.updates,
+    }
+    for k, v in result.items():
+        print(f"{k:32s} {v}")
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()
