@@ -33,7 +33,9 @@ def filled_agent(episodes: int = 200) -> SiloAgent:
     for _ in range(episodes):
         obs = rng.normal(size=(T + 1, OBS)).astype(np.float32)
         ag = obs[:, :3] * 0.05
-        ep = LowEpisode(obs=obs, achieved=ag, goals=ag[1:] + 0.01, actions=rng.uniform(-1, 1, (T, ACT)).astype(np.float32))
+        ep = LowEpisode(
+            obs=obs, achieved=ag, goals=ag[1:] + 0.01, actions=rng.uniform(-1, 1, (T, ACT)).astype(np.float32)
+        )
         agent.low_replay.add(ep)
         agent.low.observe(ep)
         for _ in range(5):
@@ -60,10 +62,20 @@ def main() -> None:
     agent = filled_agent()
     rng = np.random.default_rng(1)
     b = agent.low_replay.sample(256, 0.8, rng)
-    bare_batch = LowBatch(*(np.random.default_rng(2).normal(size=x.shape).astype(np.float32) for x in
-                            (b.obs, b.goals, b.actions, b.rewards, b.next_obs, b.dones)))
-    bare_batch = LowBatch(bare_batch.obs, bare_batch.goals, np.tanh(bare_batch.actions), -np.abs(bare_batch.rewards),
-                          bare_batch.next_obs, (bare_batch.dones > 1).astype(np.float32))
+    bare_batch = LowBatch(
+        *(
+            np.random.default_rng(2).normal(size=x.shape).astype(np.float32)
+            for x in (b.obs, b.goals, b.actions, b.rewards, b.next_obs, b.dones)
+        )
+    )
+    bare_batch = LowBatch(
+        bare_batch.obs,
+        bare_batch.goals,
+        np.tanh(bare_batch.actions),
+        -np.abs(bare_batch.rewards),
+        bare_batch.next_obs,
+        (bare_batch.dones > 1).astype(np.float32),
+    )
     real_rates, bare_rates, sac_only_rates = [], [], []
     rate(lambda: agent.update(1), 20)  # warm up
     for _ in range(args.rounds):
@@ -78,7 +90,11 @@ def main() -> None:
         "ratio_real_over_bare": round(real / bare, 3),
         "ratio_sampled_sac_over_bare": round(sac_sampled / bare, 3),
         "target_ratio": 0.8,
-        "batch_size": 256, "hidden": 128, "torch_threads": 1, "rounds": args.rounds, "updates_per_round": args.updates,
+        "batch_size": 256,
+        "hidden": 128,
+        "torch_threads": 1,
+        "rounds": args.rounds,
+        "updates_per_round": args.updates,
     }
     for k, v in result.items():
         print(f"{k:32s} {v}")

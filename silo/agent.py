@@ -31,11 +31,13 @@ class SiloAgent:
             SACConfig(obs_dim, GOAL_DIM, act_dim, cfg.hidden, cfg.lr, cfg.gamma, cfg.tau, cfg.reward_scale)
         )
         self.learned_meta = LearnedMeta(obs_dim, GOAL_DIM, cfg.hidden, cfg.lr, cfg.meta_gamma, cfg.tau)
-        self.meta: MetaPolicy = {
-            "learned": self.learned_meta,
-            "sequential": SequentialMeta(),
-            "random-skip": RandomSkipMeta(),
-        }[cfg.meta]
+        self.meta: MetaPolicy
+        if cfg.meta == "learned":
+            self.meta = self.learned_meta
+        elif cfg.meta == "sequential":
+            self.meta = SequentialMeta()
+        else:
+            self.meta = RandomSkipMeta()
         self.low_replay = EpisodeReplay(cfg.replay_episodes, max_len, obs_dim, GOAL_DIM, act_dim, cfg.threshold_m)
         self.meta_replay = MetaReplay(cfg.replay_episodes * 4, cfg.meta_window, obs_dim, GOAL_DIM)
         self.rng = np.random.default_rng(cfg.seed)

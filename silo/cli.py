@@ -21,11 +21,15 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
     for f in dataclasses.fields(TrainConfig):
         default = getattr(TrainConfig(), f.name)
         flag = "--" + f.name.replace("_", "-")
-        parser.add_argument(flag, type=type(default), default=None, help=f"{helps.get(f.name, '')} (default: {default})")
+        parser.add_argument(
+            flag, type=type(default), default=None, help=f"{helps.get(f.name, '')} (default: {default})"
+        )
 
 
 def _config_from_args(args: argparse.Namespace) -> TrainConfig:
-    values = {f.name: getattr(args, f.name) for f in dataclasses.fields(TrainConfig) if getattr(args, f.name) is not None}
+    values = {
+        f.name: getattr(args, f.name) for f in dataclasses.fields(TrainConfig) if getattr(args, f.name) is not None
+    }
     task = values.get("task", TrainConfig.task)
     values.setdefault("train_demos", f"data/{task}-train.h5")
     values.setdefault("eval_demos", f"data/{task}-test.h5")
@@ -56,8 +60,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(result, indent=2))
     else:
-        print(f"success_rate {result['success_rate']:.3f}  coverage {result['coverage']:.3f}  "
-              f"({result['num_demos']} demonstrations)")
+        print(
+            f"success_rate {result['success_rate']:.3f}  coverage {result['coverage']:.3f}  "
+            f"({result['num_demos']} demonstrations)"
+        )
     return 0
 
 

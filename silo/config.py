@@ -118,7 +118,8 @@ class TrainConfig:
                 value = float(value)
             if not isinstance(value, expected) or isinstance(value, bool) != (expected is bool):
                 raise ValueError(f"config field {name!r}: expected {expected.__name__}, got {value!r}")
-        return cls(**{k: (float(v) if type(getattr(cls(), k)) is float else v) for k, v in data.items()})
+        values: dict[str, Any] = {k: (float(v) if type(getattr(cls(), k)) is float else v) for k, v in data.items()}
+        return cls(**values)
 
 
 def field_help() -> dict[str, str]:

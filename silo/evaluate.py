@@ -36,8 +36,15 @@ def evaluate(
     for i, demo in enumerate(demos):
         results.append(
             rollout(
-                env, demo, meta, low, window_size=window_size, threshold_m=threshold_m,
-                greedy=True, rng=rng, seed=EVAL_SEED_BASE + i,
+                env,
+                demo,
+                meta,
+                low,
+                window_size=window_size,
+                threshold_m=threshold_m,
+                greedy=True,
+                rng=rng,
+                seed=EVAL_SEED_BASE + i,
             )
         )
     return summarize(results, keep_paths=keep_paths)

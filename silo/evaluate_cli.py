@@ -35,8 +35,14 @@ def run_eval(checkpoint: Path, demos: str | None, num: int | None, keep_paths: b
         agent = SiloAgent(cfg, env.observation_space.shape[0], env.action_space.shape[0], env.max_episode_steps)
         load_weights(agent, path)
         result = evaluate(
-            env, [d.positions for d in demo_list], agent.meta, agent.low,
-            window_size=cfg.meta_window, threshold_m=cfg.threshold_m, seed=cfg.seed, keep_paths=keep_paths,
+            env,
+            [d.positions for d in demo_list],
+            agent.meta,
+            agent.low,
+            window_size=cfg.meta_window,
+            threshold_m=cfg.threshold_m,
+            seed=cfg.seed,
+            keep_paths=keep_paths,
         )
     finally:
         env.close()

@@ -92,28 +92,49 @@ def train(
 
     def run_eval(num: int) -> dict[str, Any]:
         result = evaluate(
-            env, eval_demos[:num], agent.meta, agent.low,
-            window_size=cfg.meta_window, threshold_m=cfg.threshold_m, seed=cfg.seed,
+            env,
+            eval_demos[:num],
+            agent.meta,
+            agent.low,
+            window_size=cfg.meta_window,
+            threshold_m=cfg.threshold_m,
+            seed=cfg.seed,
         )
         rate = (agent.env_steps - start_steps) / max(time.monotonic() - start, 1e-9)
         row = {
-            "env_steps": agent.env_steps, "episodes": agent.episodes, "updates": agent.updates,
-            "wall_s": round(time.monotonic() - start, 1), "steps_per_s": round(rate, 1),
-            "success_rate": result["success_rate"], "coverage": result["coverage"],
-            "subgoal_reach_rate": result["subgoal_reach_rate"], "mean_skip": result["mean_skip"],
+            "env_steps": agent.env_steps,
+            "episodes": agent.episodes,
+            "updates": agent.updates,
+            "wall_s": round(time.monotonic() - start, 1),
+            "steps_per_s": round(rate, 1),
+            "success_rate": result["success_rate"],
+            "coverage": result["coverage"],
+            "subgoal_reach_rate": result["subgoal_reach_rate"],
+            "mean_skip": result["mean_skip"],
             "train_subgoal_success": float(np.mean([r[1] / max(r[0], 1) for r in recent])) if recent else 0.0,
             "train_success": float(np.mean([r[2] for r in recent])) if recent else 0.0,
             **{k: round(v, 5) for k, v in stats.items()},
         }
         log.row(row)
-        log.scalars(agent.env_steps, {f"eval/{k}": float(v) for k, v in row.items() if k.startswith(("succ", "cov", "sub", "mean"))})
+        log.scalars(
+            agent.env_steps,
+            {f"eval/{k}": float(v) for k, v in row.items() if k.startswith(("succ", "cov", "sub", "mean"))},
+        )
         return result
 
     while agent.env_steps < cfg.steps:
         demo = train_demos[int(agent.rng.integers(len(train_demos)))]
         res = rollout(
-            env, demo, agent.meta, agent.low, window_size=cfg.meta_window, threshold_m=cfg.threshold_m,
-            greedy=False, rng=agent.rng, seed=int(agent.rng.integers(2**31)), random_actions=agent.exploring(),
+            env,
+            demo,
+            agent.meta,
+            agent.low,
+            window_size=cfg.meta_window,
+            threshold_m=cfg.threshold_m,
+            greedy=False,
+            rng=agent.rng,
+            seed=int(agent.rng.integers(2**31)),
+            random_actions=agent.exploring(),
         )
         agent.observe(res)
         recent.append((len(res.chosen), res.subgoals_reached, res.success))
@@ -123,7 +144,9 @@ def train(
         if agent.episodes % 10 == 0:
             sub = np.mean([r[1] / max(r[0], 1) for r in recent])
             bar.set_postfix(sub_ok=f"{sub:.2f}", ok=f"{np.mean([r[2] for r in recent]):.2f}")
-            log.scalars(agent.env_steps, {**stats, "rollout/subgoal_success": float(sub), "rollout/episodes": agent.episodes})
+            log.scalars(
+                agent.env_steps, {**stats, "rollout/subgoal_success": float(sub), "rollout/episodes": agent.episodes}
+            )
         if agent.env_steps >= next_eval:
             next_eval += cfg.eval_every
             run_eval(cfg.eval_num)

@@ -16,7 +16,9 @@ def line_episode(length: int, terminated: bool = False, goal: float = 1.0) -> Lo
     ag[:, 0] = 0.01 * np.arange(length + 1)
     obs = np.concatenate([ag, np.zeros((length + 1, 3), dtype=np.float32)], axis=1)
     goals = np.tile(np.array([goal, 0, 0], dtype=np.float32), (length, 1))
-    return LowEpisode(obs=obs, achieved=ag, goals=goals, actions=np.zeros((length, 2), np.float32), terminated=terminated)
+    return LowEpisode(
+        obs=obs, achieved=ag, goals=goals, actions=np.zeros((length, 2), np.float32), terminated=terminated
+    )
 
 
 def make_replay(*episodes: LowEpisode, max_len: int = 10) -> EpisodeReplay:

@@ -32,11 +32,25 @@ def test_sequential_following_cannot_succeed_on_the_fake_task() -> None:
 
 def test_learned_meta_learns_to_skip(tmp_path: Path) -> None:
     cfg = TrainConfig(
-        meta="learned", seed=0, steps=7000, updates_per_episode=25, eval_every=3500, eval_num=10,
-        checkpoint_every=10**9, warmup_episodes=10, random_action_episodes=10, epsilon_decay=0.01,
+        meta="learned",
+        seed=0,
+        steps=7000,
+        updates_per_episode=25,
+        eval_every=3500,
+        eval_num=10,
+        checkpoint_every=10**9,
+        warmup_episodes=10,
+        random_action_episodes=10,
+        epsilon_decay=0.01,
     )
-    final = train(cfg, tmp_path, progress=False, env=PointReachEnv(), train_demos=point_demos(20, 0),
-                  eval_demos=point_demos(30, 1))
+    final = train(
+        cfg,
+        tmp_path,
+        progress=False,
+        env=PointReachEnv(),
+        train_demos=point_demos(20, 0),
+        eval_demos=point_demos(30, 1),
+    )
     assert final["num_demos"] == 30
     assert final["success_rate"] >= 0.8, final
     assert final["mean_skip"] > 1.2  # it skips frames rather than following one by one
@@ -54,8 +68,17 @@ def test_rollout_is_deterministic_given_seeds() -> None:
 
     demo = point_demos(1, 3)[0]
     runs = [
-        rollout(PointReachEnv(), demo, RandomSkipMeta(), Straight(), window_size=5, threshold_m=0.02,
-                greedy=False, rng=np.random.default_rng(9), seed=4)
+        rollout(
+            PointReachEnv(),
+            demo,
+            RandomSkipMeta(),
+            Straight(),
+            window_size=5,
+            threshold_m=0.02,
+            greedy=False,
+            rng=np.random.default_rng(9),
+            seed=4,
+        )
         for _ in range(2)
     ]
     assert runs[0].chosen == runs[1].chosen

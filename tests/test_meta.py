@@ -71,10 +71,15 @@ def test_double_dqn_target() -> None:
     meta = LearnedMeta(obs_dim=6, goal_dim=3, hidden=16, lr=1e-2, gamma_m=0.9, tau=0.0)
     cands, mask = window(DEMO, -1, 3)
     batch = {
-        "obs": np.zeros((2, 6), np.float32), "cands": np.stack([cands, cands]), "mask": np.stack([mask, mask]),
-        "choice": np.array([0.0, 1.0], np.float32), "reward": np.array([1.0, 0.0], np.float32),
-        "next_obs": np.zeros((2, 6), np.float32), "next_cands": np.stack([cands, cands]),
-        "next_mask": np.stack([mask, mask]), "done": np.array([1.0, 1.0], np.float32),
+        "obs": np.zeros((2, 6), np.float32),
+        "cands": np.stack([cands, cands]),
+        "mask": np.stack([mask, mask]),
+        "choice": np.array([0.0, 1.0], np.float32),
+        "reward": np.array([1.0, 0.0], np.float32),
+        "next_obs": np.zeros((2, 6), np.float32),
+        "next_cands": np.stack([cands, cands]),
+        "next_mask": np.stack([mask, mask]),
+        "done": np.array([1.0, 1.0], np.float32),
     }
     for _ in range(400):
         meta.update(batch)
@@ -93,15 +98,26 @@ class FixedMeta:
     def __init__(self, picks: list[int]) -> None:
         self.picks = list(picks)
 
-    def select(self, obs: np.ndarray, cands: np.ndarray, mask: np.ndarray, greedy: bool, rng: np.random.Generator) -> int:
+    def select(
+        self, obs: np.ndarray, cands: np.ndarray, mask: np.ndarray, greedy: bool, rng: np.random.Generator
+    ) -> int:
         return min(self.picks.pop(0), int(mask.sum()) - 1)
 
 
 def test_meta_transitions_of_a_successful_episode() -> None:
     env = PointReachEnv()
     demo = np.stack([np.array([0.015 * i, 0.0, 0.0]) for i in range(6)]).astype(np.float32)
-    res = rollout(env, demo, FixedMeta([0, 1, 0, 1]), ScriptedLow(), window_size=3, threshold_m=0.02,
-                  greedy=True, rng=np.random.default_rng(0), seed=0)
+    res = rollout(
+        env,
+        demo,
+        FixedMeta([0, 1, 0, 1]),
+        ScriptedLow(),
+        window_size=3,
+        threshold_m=0.02,
+        greedy=True,
+        rng=np.random.default_rng(0),
+        seed=0,
+    )
     assert res.chosen == [0, 2, 3, 5] and res.reached == [0, 2, 3, 5]
     assert res.success and res.coverage == pytest.approx(4 / 6)
     assert [m.reward for m in res.meta] == [1.0, 1.0, 1.0, 1.0]
@@ -117,8 +133,17 @@ def test_meta_transitions_of_a_successful_episode() -> None:
 def test_unreachable_subgoal_gets_zero_reward_and_ends_the_episode() -> None:
     env = PointReachEnv(reach_y=0.05)
     demo = np.array([[0.0, 0.0, 0.0], [0.0, 0.15, 0.0], [0.02, 0.0, 0.0]], np.float32)
-    res = rollout(env, demo, FixedMeta([0, 0, 0]), ScriptedLow(), window_size=2, threshold_m=0.02,
-                  greedy=True, rng=np.random.default_rng(0), seed=0)
+    res = rollout(
+        env,
+        demo,
+        FixedMeta([0, 0, 0]),
+        ScriptedLow(),
+        window_size=2,
+        threshold_m=0.02,
+        greedy=True,
+        rng=np.random.default_rng(0),
+        seed=0,
+    )
     assert res.chosen == [0, 1] and res.reached == [0] and not res.success
     assert [m.reward for m in res.meta] == [1.0, 0.0] and res.meta[-1].done
     assert res.env_steps == env.max_episode_steps  # the low level kept trying until the time limit

@@ -16,14 +16,29 @@ from silo.train import train
 
 def _cfg(steps: int) -> TrainConfig:
     return TrainConfig(
-        meta="learned", seed=3, steps=steps, updates_per_episode=5, batch_size=32, eval_every=400,
-        eval_num=3, checkpoint_every=10**9, warmup_episodes=4, random_action_episodes=4,
+        meta="learned",
+        seed=3,
+        steps=steps,
+        updates_per_episode=5,
+        batch_size=32,
+        eval_every=400,
+        eval_num=3,
+        checkpoint_every=10**9,
+        warmup_episodes=4,
+        random_action_episodes=4,
     )
 
 
 def _run(cfg: TrainConfig, out: Path, resume: bool = False) -> None:
-    train(cfg, out, resume=resume, progress=False, env=PointReachEnv(), train_demos=point_demos(5, 0),
-          eval_demos=point_demos(3, 1))
+    train(
+        cfg,
+        out,
+        resume=resume,
+        progress=False,
+        env=PointReachEnv(),
+        train_demos=point_demos(5, 0),
+        eval_demos=point_demos(3, 1),
+    )
 
 
 def test_resume_continues_exactly(tmp_path: Path) -> None:

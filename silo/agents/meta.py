@@ -129,4 +129,8 @@ class LearnedMeta(nn.Module):
         with torch.no_grad():
             for p, tp in zip(self.q.parameters(), self.q_target.parameters(), strict=True):
                 tp.mul_(1.0 - self.tau).add_(p, alpha=self.tau)
-        return {"meta/q_loss": float(loss.detach()), "meta/q_mean": float(q.detach().mean()), "meta/epsilon": self.epsilon}
+        return {
+            "meta/q_loss": float(loss.detach()),
+            "meta/q_mean": float(q.detach().mean()),
+            "meta/epsilon": self.epsilon,
+        }

@@ -24,6 +24,12 @@ def mlp(in_dim: int, out_dim: int, hidden: int) -> nn.Sequential:
 class Normalizer(nn.Module):
     """Running mean/std of inputs (float64 sums), clipped to +-5 std after normalising."""
 
+    count: torch.Tensor
+    total: torch.Tensor
+    total_sq: torch.Tensor
+    mean: torch.Tensor
+    std: torch.Tensor
+
     def __init__(self, dim: int, eps: float = 1e-2, clip: float = 5.0) -> None:
         super().__init__()
         self.eps, self.clip = eps, clip
@@ -118,8 +124,10 @@ class TwinCritic(nn.Module):
         super().__init__()
         self.inputs = GoalInput(obs_dim, goal_dim)
         self.net = nn.Sequential(
-            EnsembleLinear(2, self.inputs.out_dim + act_dim, hidden), nn.ReLU(),
-            EnsembleLinear(2, hidden, hidden), nn.ReLU(),
+            EnsembleLinear(2, self.inputs.out_dim + act_dim, hidden),
+            nn.ReLU(),
+            EnsembleLinear(2, hidden, hidden),
+            nn.ReLU(),
             EnsembleLinear(2, hidden, 1),
         )
 

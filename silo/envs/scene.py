@@ -85,16 +85,14 @@ class TableScene(ManipulationEnv):
         self.deterministic_reset = False
 
     # -- robosuite hooks -------------------------------------------------------------------
-    def reward(self, action: Any = None) -> float:  # noqa: ARG002 - no task reward (App. A)
+    def reward(self, action: Any = None) -> float:
         return 0.0
 
     def _load_model(self) -> None:
         super()._load_model()
         robot_model = self.robots[0].robot_model
         robot_model.set_base_xpos(robot_model.base_xpos_offset["table"](TABLE_FULL_SIZE[0]))
-        arena = TableArena(
-            table_full_size=TABLE_FULL_SIZE, table_friction=(1.0, 5e-3, 1e-4), table_offset=TABLE_OFFSET
-        )
+        arena = TableArena(table_full_size=TABLE_FULL_SIZE, table_friction=(1.0, 5e-3, 1e-4), table_offset=TABLE_OFFSET)
         arena.set_origin([0, 0, 0])
         wood = CustomMaterial(
             texture="WoodRed",

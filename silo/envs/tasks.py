@@ -74,9 +74,9 @@ class _SawyerTask(gym.Env[np.ndarray, np.ndarray]):
         mujoco.mj_objectVelocity(model._model, data._data, mujoco.mjtObj.mjOBJ_SITE, self._site_id, vel, 0)
         qpos = data.qpos[self._robot._ref_gripper_joint_pos_indexes[self._arm]]
         finger = np.array([qpos[0] - qpos[1]])
-        return np.concatenate(
-            [self.scene.block_pose(), self._eef_pos(), eef_quat, vel[3:], vel[:3], finger]
-        ).astype(np.float32)
+        return np.concatenate([self.scene.block_pose(), self._eef_pos(), eef_quat, vel[3:], vel[:3], finger]).astype(
+            np.float32
+        )
 
     def _controller_action(self, move: np.ndarray, grip: float) -> np.ndarray:
         """Clamp a (3,) move in [-1, 1] so the OSC target stays in the reach box."""

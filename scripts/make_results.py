@@ -1,0 +1,155 @@
+"""Build docs/results.md and its figures from the committed run summaries in results/runs/.
+
+    python scripts/make_results.py [--trajectories]
+
+Table 1 form: success rate (coverage) on the held-out demonstrations, mean over seeds, the
+paper's figures beside ours. Learning curves: held-out success rate against env steps (mean
+and range over seeds, from each run's metrics.csv; periodic evaluations use the first
+`eval_num` held-out demos, the last point all of them). With --trajectories it also
+re-evaluates the released Obstacle push policy on a few held-out demonstrations and draws the
+paper's Fig. 8: demo frames, chosen sub-goals, block paths, obstacle box.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from collections import defaultdict
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+PAPER = {  # Table 1 of the paper: success (coverage)
+    ("obstacle-push", "sequential"): (0.00, 0.424),
+    ("obstacle-push", "random-skip"): (0.13, 0.173),
+    ("obstacle-push", "learned"): (0.70, 0.496),
+    ("pick-and-place", "sequential"): (0.00, 0.676),
+    ("pick-and-place", "random-skip"): (0.23, 0.567),
+    ("pick-and-place", "learned"): (0.95, 0.811),
+}
+TASKS = ("obstacle-push", "pick-and-place")
+METAS = (("sequential", "Sequential"), ("random-skip", "Random-skip"), ("learned", "Meta policy (ours)"))
+
+
+def load_runs(root: Path) -> dict[tuple[str, str], list[dict]]:
+    runs: dict[tuple[str, str], list[dict]] = defaultdict(list)
+    for final in sorted(root.glob("*/*/final_eval.json")):
+        cfg = json.loads((final.parent / "config.json").read_text())
+        with (final.parent / "metrics.csv").open() as f:
+            rows = list(csv.DictReader(f))
+        runs[(cfg["task"], cfg["meta"])].append(
+            {"name": final.parent.name, "cfg": cfg, "final": json.loads(final.read_text()), "rows": rows}
+        )
+    return runs
+
+
+def table(runs: dict[tuple[str, str], list[dict]]) -> str:
+    head = "| | " + " | ".join(f"{t} (ours) | {t} (paper)" for t in TASKS) + " |"
+    lines = [head, "|---" * (1 + 2 * len(TASKS)) + "|"]
+    for meta, label in METAS:
+        cells = [label]
+        for task in TASKS:
+            rs = runs.get((task, meta), [])
+            if rs:
+                s = [r["final"]["success_rate"] for r in rs]
+                c = [r["final"]["coverage"] for r in rs]
+                cells.append(f"{np.mean(s):.2f} ({np.mean(c):.3f}), n={len(rs)}, seeds {min(s):.2f}-{max(s):.2f}")
+            else:
+                cells.append("not run")
+            p = PAPER[(task, meta)]
+            cells.append(f"{p[0]:.2f} ({p[1]:.3f})")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def curves(runs: dict[tuple[str, str], list[dict]], out: Path) -> list[str]:
+    written = []
+    for task in TASKS:
+        fig, ax = plt.subplots(figsize=(5, 3.5))
+        any_run = False
+        for meta, label in METAS:
+            rs = runs.get((task, meta), [])
+            if not rs:
+                continue
+            any_run = True
+            n = min(len(r["rows"]) for r in rs)
+            steps = np.array([float(x["env_steps"]) for x in rs[0]["rows"][:n]])
+            succ = np.array([[float(x["success_rate"]) for x in r["rows"][:n]] for r in rs])
+            ax.plot(steps, succ.mean(0), label=f"{label} ({len(rs)} seeds)")
+            ax.fill_between(steps, succ.min(0), succ.max(0), alpha=0.2)
+        if not any_run:
+            plt.close(fig)
+            continue
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel("held-out success rate")
+        ax.set_ylim(-0.02, 1.02)
+        ax.set_title(task)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        path = out / f"curve-{task}.png"
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        written.append(path.name)
+    return written
+
+
+def trajectories(checkpoint: Path, demos: str, out: Path, num: int = 8) -> str:
+    from silo.envs import make_task
+    from silo.evaluate_cli import run_eval
+
+    result = run_eval(checkpoint, demos, num, keep_paths=True)
+    from silo.demos.format import load_demos
+
+    demo_pos = [d.positions for d in load_demos(demos)[:num]]
+    env = make_task(result["task"])
+    centre, half = env.obstacle_box()
+    env.close()
+    cols = 4
+    fig, axes = plt.subplots(2, cols, figsize=(3 * cols, 6), sharex=True, sharey=True)
+    for ax, ep, demo in zip(axes.flat, result["episodes"], demo_pos, strict=False):
+        ax.add_patch(
+            plt.Rectangle((centre[0] - half[0], centre[1] - half[1]), 2 * half[0], 2 * half[1], color="red", alpha=0.5)
+        )
+        ax.plot(demo[:, 0], demo[:, 1], ".", color="purple", ms=6, label="demo frames")
+        chosen = np.array([demo[g] for g in ep["chosen"]])
+        ax.plot(chosen[:, 0], chosen[:, 1], "o", mfc="none", mec="purple", ms=11, label="chosen sub-goals")
+        path = np.array(ep["block_path"])
+        ok = bool(ep["reached"]) and ep["reached"][-1] == len(demo) - 1
+        ax.plot(
+            path[:, 0], path[:, 1], "-", color="tab:blue" if ok else "tab:red", lw=2 if ok else 1, label="block path"
+        )
+        ax.set_aspect("equal")
+        ax.set_title("success" if ok else "failure", fontsize=9)
+    axes.flat[0].legend(fontsize=6, loc="lower left")
+    fig.suptitle(f"{result['task']}: held-out demonstrations (x, y in m)")
+    fig.tight_layout()
+    name = f"trajectories-{result['task']}.png"
+    fig.savefig(out / name, dpi=110)
+    plt.close(fig)
+    return name
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", default="results/runs")
+    parser.add_argument("--docs", default="docs")
+    parser.add_argument("--trajectories", action="store_true")
+    args = parser.parse_args()
+    runs = load_runs(Path(args.runs))
+    docs = Path(args.docs)
+    (docs / "img").mkdir(parents=True, exist_ok=True)
+    print(table(runs))
+    figs = curves(runs, docs / "img")
+    if args.trajectories and Path("results/obstacle-push/config.json").is_file():
+        figs.append(trajectories(Path("results/obstacle-push"), "data/obstacle-push-test.h5", docs / "img"))
+    (docs / "results_table.md").write_text(table(runs) + "\n")
+    print("figures:", ", ".join(figs))
+
+
+if __name__ == "__main__":
+    main()

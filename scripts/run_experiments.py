@@ -1,0 +1,85 @@
+"""Run the Table 1 experiments: a queue of `silo train` runs, `--parallel` at a time.
+
+Each job is `silo train --task T --meta M --seed S --steps N --out runs/T/M-sS --no-progress`;
+when it ends, its summary (config.json, metrics.csv, final_eval.json) is copied to
+`results/runs/T/M-sS/` so it can be committed while the large run folder stays out of git.
+Re-running skips jobs whose summary exists and resumes jobs whose checkpoint exists.
+
+    python scripts/run_experiments.py --steps 60000 --parallel 2 \
+        --jobs obstacle-push:learned:0 obstacle-push:sequential:0 ...
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+SUMMARY_FILES = ("config.json", "metrics.csv", "final_eval.json")
+
+
+def command(task: str, meta: str, seed: int, steps: int, out: Path) -> list[str]:
+    silo = [sys.executable, "-m", "silo"]
+    if (out / "checkpoint" / "config.json").is_file():
+        return [*silo, "train", "--out", str(out), "--resume", "--steps", str(steps), "--no-progress"]
+    return [
+        *silo,
+        "train",
+        "--task",
+        task,
+        "--meta",
+        meta,
+        "--seed",
+        str(seed),
+        "--steps",
+        str(steps),
+        "--out",
+        str(out),
+        "--no-progress",
+    ]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--jobs", nargs="+", required=True, help="task:meta:seed")
+    parser.add_argument("--steps", type=int, required=True)
+    parser.add_argument("--parallel", type=int, default=2)
+    parser.add_argument("--runs", default="runs")
+    parser.add_argument("--results", default="results/runs")
+    args = parser.parse_args()
+    queue = []
+    for job in args.jobs:
+        task, meta, seed = job.split(":")
+        name = f"{meta}-s{seed}"
+        if (Path(args.results) / task / name / "final_eval.json").is_file():
+            print(f"skip {task}/{name}: summary exists", flush=True)
+            continue
+        queue.append((task, meta, int(seed), Path(args.runs) / task / name, Path(args.results) / task / name))
+    running: list[tuple[subprocess.Popen[bytes], tuple]] = []
+    while queue or running:
+        while queue and len(running) < args.parallel:
+            job = queue.pop(0)
+            task, meta, seed, out, _ = job
+            out.mkdir(parents=True, exist_ok=True)
+            log = (out / "train.log").open("ab")
+            proc = subprocess.Popen(command(task, meta, seed, args.steps, out), stdout=log, stderr=subprocess.STDOUT)
+            print(f"{time.strftime('%H:%M:%S')} start {task}/{meta}-s{seed} pid {proc.pid}", flush=True)
+            running.append((proc, job))
+        time.sleep(5)
+        for proc, job in list(running):
+            if proc.poll() is None:
+                continue
+            running.remove((proc, job))
+            task, meta, seed, out, summary = job
+            print(f"{time.strftime('%H:%M:%S')} end {task}/{meta}-s{seed} rc {proc.returncode}", flush=True)
+            if proc.returncode == 0:
+                summary.mkdir(parents=True, exist_ok=True)
+                for name in SUMMARY_FILES:
+                    shutil.copy2(out / name, summary / name)
+
+
+if __name__ == "__main__":
+    main()
