@@ -9,6 +9,7 @@ export PYTHONDONTWRITEBYTECODE := 1
 .PHONY: setup system-deps test lint demo data bench clean
 
 setup: system-deps $(STAMP)
+	$(BIN)/python scripts/gen_proto.py
 
 # System packages the tests and services need (Debian); installed only when missing.
 system-deps:
@@ -43,6 +44,7 @@ lint: setup
 bench: setup
 	$(BIN)/python bench/env_speed.py
 	$(BIN)/python bench/learner_speed.py
+	$(BIN)/python bench/grpc_latency.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache
