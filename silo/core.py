@@ -10,7 +10,7 @@ Every runner, local or distributed, is these four roles wired together::
         source.publish(learner.inference_weights())
 
 Locally (`silo.train`) they are plain objects in one process; distributed, the actor is a Ray
-actor, the replay is Redis (`services/replay`), and the weight source is the learner's gRPC
+actor, the replay is Redis (`silo.distributed.replay_redis`), and the weight source is the learner's gRPC
 service. The rollout (`silo.rollout.rollout`), the update (`silo.agent.SiloAgent.update`) and
 the config (`silo.config.TrainConfig`) are the same in both.
 """
@@ -37,8 +37,8 @@ class Actor(Protocol):
 
 
 class ReplayWriter(Protocol):
-    def insert(self, record: EpisodeRecord) -> None:
-        """Store one episode atomically (all of it, or nothing)."""
+    def insert(self, record: EpisodeRecord) -> int:
+        """Store one episode atomically (all of it, or nothing); 0 if (actor, seq) was stored already."""
         ...
 
 
