@@ -15,7 +15,7 @@ import torch
 from silo.agents.meta import LearnedMeta, MetaPolicy, RandomSkipMeta, SequentialMeta
 from silo.agents.sac import GoalSAC, SACConfig
 from silo.config import TrainConfig
-from silo.replay import EpisodeReplay, MetaReplay
+from silo.replay import EpisodeReplay, LowEpisode, MetaReplay, MetaTransition
 from silo.rollout import RolloutResult
 
 GOAL_DIM = 3
@@ -57,12 +57,20 @@ class SiloAgent:
     def observe(self, result: RolloutResult) -> None:
         """Store one episode's low-level and meta experience and update normalisers."""
         self.low_replay.add(result.low)
-        self.low.observe(result.low)
         for tr in result.meta:
             self.meta_replay.add(tr)
+        self.note_episode(result.low, result.meta, result.env_steps)
+
+    def note_episode(self, low: LowEpisode, meta: list[MetaTransition], env_steps: int) -> None:
+        """Everything `observe` does except the replay adds: normalisers, counters, epsilon.
+
+        The distributed learner calls this for each episode its Redis mirror adds to the replays.
+        """
+        self.low.observe(low)
+        for tr in meta:
             self.learned_meta.observe(tr.obs, tr.cands[tr.mask > 0])
         self.episodes += 1
-        self.env_steps += result.env_steps
+        self.env_steps += env_steps
         self.learned_meta.epsilon = self.epsilon()
 
     def ready(self) -> bool:
