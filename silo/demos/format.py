@@ -195,6 +195,9 @@ def save_demos(
                         g.attrs[key] = _to_attr(value)
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; a demo file is ordinary data
         os.replace(tmp, target)
     except BaseException:
         with contextlib.suppress(OSError):
