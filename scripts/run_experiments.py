@@ -6,7 +6,7 @@ when it ends, its summary (config.json, metrics.csv, final_eval.json) is copied 
 Re-running skips jobs whose summary exists and resumes jobs whose checkpoint exists.
 
     python scripts/run_experiments.py --steps 60000 --parallel 2 \
-        --jobs obstacle-push:learned:0 obstacle-push:sequential:0 ...
+        --jobs obstacle-push:learned:0 obstacle-push:sequential:0:30000 ...
 """
 
 from __future__ import annotations
@@ -44,28 +44,32 @@ def command(task: str, meta: str, seed: int, steps: int, out: Path) -> list[str]
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--jobs", nargs="+", required=True, help="task:meta:seed")
+    parser.add_argument("--jobs", nargs="+", required=True, help="task:meta:seed[:steps]")
     parser.add_argument("--steps", type=int, required=True)
     parser.add_argument("--parallel", type=int, default=2)
     parser.add_argument("--runs", default="runs")
     parser.add_argument("--results", default="results/runs")
+    parser.add_argument("--after-pids", nargs="*", type=int, default=[], help="runs already going: count them")
     args = parser.parse_args()
     queue = []
     for job in args.jobs:
-        task, meta, seed = job.split(":")
+        task, meta, seed, *rest = job.split(":")
+        steps = int(rest[0]) if rest else args.steps
         name = f"{meta}-s{seed}"
         if (Path(args.results) / task / name / "final_eval.json").is_file():
             print(f"skip {task}/{name}: summary exists", flush=True)
             continue
-        queue.append((task, meta, int(seed), Path(args.runs) / task / name, Path(args.results) / task / name))
+        queue.append((task, meta, int(seed), steps, Path(args.runs) / task / name, Path(args.results) / task / name))
     running: list[tuple[subprocess.Popen[bytes], tuple]] = []
+    others = list(args.after_pids)
     while queue or running:
-        while queue and len(running) < args.parallel:
+        others = [pid for pid in others if Path(f"/proc/{pid}").exists()]
+        while queue and len(running) + len(others) < args.parallel:
             job = queue.pop(0)
-            task, meta, seed, out, _ = job
+            task, meta, seed, steps, out, _ = job
             out.mkdir(parents=True, exist_ok=True)
             log = (out / "train.log").open("ab")
-            proc = subprocess.Popen(command(task, meta, seed, args.steps, out), stdout=log, stderr=subprocess.STDOUT)
+            proc = subprocess.Popen(command(task, meta, seed, steps, out), stdout=log, stderr=subprocess.STDOUT)
             print(f"{time.strftime('%H:%M:%S')} start {task}/{meta}-s{seed} pid {proc.pid}", flush=True)
             running.append((proc, job))
         time.sleep(5)
@@ -73,7 +77,7 @@ def main() -> None:
             if proc.poll() is None:
                 continue
             running.remove((proc, job))
-            task, meta, seed, out, summary = job
+            task, meta, seed, _, out, summary = job
             print(f"{time.strftime('%H:%M:%S')} end {task}/{meta}-s{seed} rc {proc.returncode}", flush=True)
             if proc.returncode == 0:
                 summary.mkdir(parents=True, exist_ok=True)

@@ -39,6 +39,11 @@ def _write_dir(final: Path, write: Any) -> None:
     tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", dir=final.parent))
     try:
         write(tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes 0700; a checkpoint is ordinary data
+        for f in tmp.iterdir():
+            os.chmod(f, 0o666 & ~umask)
         old = final.with_name(final.name + ".old")
         if final.exists():
             if old.exists():
