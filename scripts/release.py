@@ -1,0 +1,40 @@
+"""Release a run's policy: inference weights (low-level actor + meta Q) and config, small.
+
+    python scripts/release.py runs/obstacle-push/learned-s0 results/obstacle-push
+
+The release folder is loadable by `silo eval --checkpoint results/<task>`; `info.json` names
+the source run and its final held-out figures.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+from silo.agent import SiloAgent
+from silo.checkpoint import load_weights, read_config, save_release
+from silo.envs import make_task
+
+
+def main() -> None:
+    run, dest = Path(sys.argv[1]), Path(sys.argv[2])
+    cfg = read_config(run / "checkpoint")
+    env = make_task(cfg.task)
+    agent = SiloAgent(cfg, env.observation_space.shape[0], env.action_space.shape[0], env.max_episode_steps)
+    env.close()
+    load_weights(agent, run / "checkpoint")
+    final = json.loads((run / "final_eval.json").read_text())
+    info = {
+        "source_run": str(run),
+        "env_steps": json.loads((run / "checkpoint" / "state.json").read_text())["env_steps"],
+        "held_out": {k: final[k] for k in ("num_demos", "success_rate", "coverage", "subgoal_reach_rate")},
+        "recreate": f"silo train --task {cfg.task} --meta {cfg.meta} --seed {cfg.seed} --steps {cfg.steps} --out {run}",
+        "evaluate": f"silo eval --checkpoint {dest} --demos data/{cfg.task}-test.h5 --json",
+    }
+    save_release(agent, dest, info)
+    print(json.dumps(info, indent=2))
+
+
+if __name__ == "__main__":
+    main()
