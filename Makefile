@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: setup system-deps test lint demo data bench clean
+.PHONY: setup system-deps test lint demo demo-distributed data bench clean
 
 setup: system-deps $(STAMP)
 	$(BIN)/python scripts/gen_proto.py
@@ -33,6 +33,10 @@ data: setup
 demo: setup
 	$(BIN)/python -m silo.demo_main
 
+# A longer distributed run than `make demo`'s (2 actors, 20K env steps).
+demo-distributed: setup
+	$(BIN)/python -m services.train --task obstacle-push --steps 20000 --actors 2 --out runs/push-distributed
+
 test: setup
 	$(BIN)/python -m pytest -q
 
@@ -45,6 +49,8 @@ bench: setup
 	$(BIN)/python bench/env_speed.py
 	$(BIN)/python bench/learner_speed.py
 	$(BIN)/python bench/grpc_latency.py
+	$(BIN)/python bench/replay_insert.py
+	$(BIN)/python bench/distributed_speed.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -37,6 +37,8 @@ def _config_from_args(args: argparse.Namespace) -> TrainConfig:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    if getattr(args, "distributed", False):
+        return _cmd_train_distributed(args)
     from silo.train import train
 
     out = Path(args.out)
@@ -49,6 +51,16 @@ def cmd_train(args: argparse.Namespace) -> int:
     else:
         cfg = _config_from_args(args)
     result = train(cfg, out, resume=args.resume, progress=not args.no_progress)
+    print(json.dumps({k: result[k] for k in ("success_rate", "coverage", "subgoal_reach_rate", "num_demos")}))
+    return 0
+
+
+def _cmd_train_distributed(args: argparse.Namespace) -> int:
+    """`silo train --distributed ...`: the same run on Redis + Ray actors (`services.train`)."""
+    from services.train import config_from_args, options_from_args, run_distributed, sigterm_as_interrupt
+
+    sigterm_as_interrupt()
+    result = run_distributed(config_from_args(args), Path(args.out), options_from_args(args), resume=args.resume)
     print(json.dumps({k: result[k] for k in ("success_rate", "coverage", "subgoal_reach_rate", "num_demos")}))
     return 0
 
@@ -79,6 +91,14 @@ def build_parser() -> argparse.ArgumentParser:
     train_p.add_argument("--out", required=True, help="run folder (metrics, TensorBoard, checkpoints)")
     train_p.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
     train_p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    train_p.add_argument(
+        "--distributed", action="store_true", help="train with Redis + Ray rollout actors (services.train)"
+    )
+    train_p.add_argument("--actors", type=int, default=2, help="--distributed: rollout actors (default: 2)")
+    train_p.add_argument("--metrics-port", type=int, default=9100, help="--distributed: learner's Prometheus port")
+    train_p.add_argument("--grpc-port", type=int, default=50051, help="--distributed: learner's weight service port")
+    train_p.add_argument("--redis-url", default=None, help="--distributed: replay Redis (default: a local one)")
+    train_p.add_argument("--ray-address", default=None, help="--distributed: Ray cluster (default: a local Ray)")
     train_p.set_defaults(func=cmd_train)
 
     eval_p = sub.add_parser("eval", help="evaluate a checkpoint on held-out demonstrations")
