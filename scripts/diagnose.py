@@ -40,21 +40,24 @@ def main() -> None:
         end = np.array(ep["block_path"][-1])
         x = frame[0]
         where = "before obstacle" if x < 0.12 else ("at obstacle" if x <= 0.20 else "after obstacle")
-        rows.append({
-            "where": where,
-            "xy_miss_m": float(np.linalg.norm(end[:2] - frame[:2])),
-            "z_miss_m": float(abs(end[2] - frame[2])),
-            "tilted": bool(abs(end[2] - geo.BLOCK_REST_Z) > 0.005),
-            "frame_index": g,
-            "frames": len(demo),
-        })
+        rows.append(
+            {
+                "where": where,
+                "xy_miss_m": float(np.linalg.norm(end[:2] - frame[:2])),
+                "z_miss_m": float(abs(end[2] - frame[2])),
+                "tilted": bool(abs(end[2] - geo.BLOCK_REST_Z) > 0.005),
+                "frame_index": g,
+                "frames": len(demo),
+            }
+        )
     summary: dict[str, object] = {
         "episodes": len(demos),
         "failures": len(rows),
         "success_rate": res["success_rate"],
         "coverage": res["coverage"],
-        "failed_subgoal_location": {w: sum(r["where"] == w for r in rows) for w in
-                                    ("before obstacle", "at obstacle", "after obstacle")},
+        "failed_subgoal_location": {
+            w: sum(r["where"] == w for r in rows) for w in ("before obstacle", "at obstacle", "after obstacle")
+        },
         "tilted_at_failure": sum(r["tilted"] for r in rows),
         "xy_within_2cm_but_z_off": sum(r["xy_miss_m"] < 0.02 and r["z_miss_m"] > 0.005 for r in rows),
         "median_xy_miss_m": float(np.median([r["xy_miss_m"] for r in rows])) if rows else 0.0,
