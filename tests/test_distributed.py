@@ -465,7 +465,8 @@ def test_learner_kill9_resumes_from_checkpoint_then_ctrl_c_and_resume(tmp_path: 
     from its checkpoint with the replay rebuilt from Redis (sizes equal to the checkpoint's). Then
     Ctrl-C the driver (everything stops), `--resume` finishes the run; each episode stored once."""
     train, test = fake_demo_files(tmp_path)
-    cfg = fake_cfg(train, test, steps=5000, updates_per_episode=20, batch_size=64, checkpoint_every=400)
+    # enough steps that the run cannot end between the restart check and the Ctrl-C, even on a quiet machine
+    cfg = fake_cfg(train, test, steps=15000, updates_per_episode=20, batch_size=64, checkpoint_every=400)
     out = tmp_path / "run"
     password = "kill9-test-password"
     env = base_env(SILO_REDIS_PASSWORD=password, SILO_GRPC_TOKEN="kill9-test-token")
