@@ -147,7 +147,7 @@ def main() -> None:
     figs = curves(runs, docs / "img")
     if args.trajectories and Path("results/obstacle-push/config.json").is_file():
         figs.append(trajectories(Path("results/obstacle-push"), "data/obstacle-push-test.h5", docs / "img"))
-    (docs / "results_table.md").write_text(table(runs) + "\n")
+    (docs / "results_table.md").write_text(table(runs) + "\n")  # pasted into docs/results.md
     print("figures:", ", ".join(figs))
 
 
