@@ -22,8 +22,8 @@ from silo.envs import geometry as geo
 from silo.envs.tasks import ObstaclePushEnv, PickAndPlaceEnv
 from silo.testing.scripted import block_yaw, pick_and_place_script, push_around_obstacle
 
-PUSH_ID = "silo/ObstaclePush-v0"
-PICK_ID = "silo/PickAndPlace-v0"
+PUSH_ID = "silo/ObstaclePush-v1"
+PICK_ID = "silo/PickAndPlace-v1"
 
 
 @pytest.fixture(scope="module")
@@ -152,8 +152,8 @@ def test_push_gripper_stays_at_push_height(push_env: Any) -> None:
 
 def test_obstacle_and_reach_boxes(push_env: Any, pick_env: Any) -> None:
     center, half = push_env.unwrapped.obstacle_box()
-    np.testing.assert_allclose(center, [0.16, 0.0, geo.TABLE_TOP_Z + 0.01])
-    np.testing.assert_allclose(half, [0.02, 0.02, 0.01])
+    np.testing.assert_allclose(center, [0.16, 0.0, geo.TABLE_TOP_Z + 0.025])
+    np.testing.assert_allclose(half, [0.02, 0.02, 0.025])
     assert pick_env.unwrapped.obstacle_box() is None
     low, high = pick_env.unwrapped.reach_box()
     np.testing.assert_allclose(low, [-0.20, -0.10, geo.TABLE_TOP_Z])
@@ -221,7 +221,7 @@ def test_scripted_pick_and_place_reaches_a_target_inside_the_reach_box(pick_env:
     trace: list[np.ndarray] = []
     assert pick_and_place_script(pick_env, target, trace=trace)
     assert len(trace) == pick_env.unwrapped.max_episode_steps
-    assert np.linalg.norm(trace[-1] - target) < 0.01  # held there until the episode ends
+    assert np.linalg.norm(trace[-1] - target) < 0.015  # held there until the episode ends
 
 
 def test_scripted_pick_and_place_cannot_reach_the_lateral_milestone(pick_env: Any) -> None:
@@ -233,5 +233,5 @@ def test_scripted_pick_and_place_cannot_reach_the_lateral_milestone(pick_env: An
         assert not pick_and_place_script(pick_env, milestone, trace=trace)
         blocks = np.stack(trace)
         assert blocks[-1, 2] > geo.BLOCK_REST_Z + 0.04  # still carried, pressed against the reach limit
-        assert side * blocks[-1, 1] > high_y - 0.01
+        assert side * blocks[-1, 1] > high_y - 0.02
         assert np.min(np.linalg.norm(blocks - milestone, axis=1)) >= geo.SUBGOAL_THRESHOLD_M

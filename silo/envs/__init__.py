@@ -1,6 +1,6 @@
 """SILO's tasks, registered with Gymnasium on import.
 
-`make_task("obstacle-push")` or `gymnasium.make("silo/ObstaclePush-v0")` give the same env.
+`make_task("obstacle-push")` or `gymnasium.make("silo/ObstaclePush-v1")` give the same env.
 """
 
 from __future__ import annotations
@@ -10,11 +10,11 @@ from typing import Any
 import gymnasium as gym
 
 TASK_IDS = {
-    "obstacle-push": "silo/ObstaclePush-v0",
-    "pick-and-place": "silo/PickAndPlace-v0",
+    "obstacle-push": "silo/ObstaclePush-v1",
+    "pick-and-place": "silo/PickAndPlace-v1",
 }
 
-for _name, _cls in (("silo/ObstaclePush-v0", "ObstaclePushEnv"), ("silo/PickAndPlace-v0", "PickAndPlaceEnv")):
+for _name, _cls in (("silo/ObstaclePush-v1", "ObstaclePushEnv"), ("silo/PickAndPlace-v1", "PickAndPlaceEnv")):
     if _name not in gym.registry:
         gym.register(id=_name, entry_point=f"silo.envs.tasks:{_cls}", disable_env_checker=True)
 

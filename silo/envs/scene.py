@@ -29,25 +29,44 @@ TABLE_TOP_Z = float(TABLE_OFFSET[2])
 TABLE_FULL_SIZE = (0.8, 0.8, 0.05)
 BLOCK_HALF_SIZE = np.array([0.02, 0.02, 0.02])
 """The block is a 4 cm cube (half-sizes in metres)."""
-OBSTACLE_HALF_SIZE = np.array([0.02, 0.02, 0.01])
-"""The obstacle is 0.04 x 0.04 x 0.02 m (paper App. A.1)."""
+OBSTACLE_HALF_SIZE = np.array([0.02, 0.02, 0.025])
+"""The obstacle is 0.04 x 0.04 m (paper App. A.1) but 5 cm tall, not the paper's 2 cm: in this
+MuJoCo scene the 4 cm block is pushed up and over a 2 cm obstacle (16 of 20 held-out episodes of
+the first learned policy did so), which would let step-by-step imitation through. Taller than the
+block, it blocks every demonstration as the paper intends."""
+
+DOWNWARD_GRIPPER_MAT = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+"""World orientation the Sawyer's gripper is held at: pointing straight down, fingers symmetric
+about the x axis (robosuite's default Sawyer pose is within 10 degrees of it)."""
 
 
-def osc_position_config(robot: str, kp: float = 300.0) -> dict[str, Any]:
-    """Composite controller config driving every arm of `robot` with OSC position control.
+def osc_position_config(robot: str, kp: float = 300.0, orientation: bool = False) -> dict[str, Any]:
+    """Composite controller config driving every arm of `robot` with operational-space control.
 
-    kp=300 moves the gripper about 1.4 cm per 20 Hz control step at full action (kp=150 moves
-    only 0.1-0.9 cm, too slow for a 50-step episode).
+    Position deltas of 5 cm per unit action. kp=300 moves the gripper about 1.4 cm per 20 Hz
+    control step at full action (kp=150 moves only 0.1-0.9 cm, too slow for a 50-step episode).
+    With `orientation` the arm runs OSC_POSE in the world frame and the arm action is 6-d
+    (position delta, then an axis-angle delta of 0.5 rad per unit); without it, OSC_POSITION
+    (3-d), which leaves the gripper's orientation uncontrolled: it rolls up to ~30 degrees.
     """
     config = load_composite_controller_config(robot=robot)
     for part in config["body_parts"].values():
         if isinstance(part, dict) and part.get("type") == "OSC_POSE":
-            part.update(
-                type="OSC_POSITION",
-                output_max=[0.05, 0.05, 0.05],
-                output_min=[-0.05, -0.05, -0.05],
-                kp=kp,
-            )
+            if orientation:
+                part.update(
+                    output_max=[0.05, 0.05, 0.05, 0.5, 0.5, 0.5],
+                    output_min=[-0.05, -0.05, -0.05, -0.5, -0.5, -0.5],
+                    kp=kp,
+                    input_ref_frame="base",
+                    uncouple_pos_ori=False,
+                )
+            else:
+                part.update(
+                    type="OSC_POSITION",
+                    output_max=[0.05, 0.05, 0.05],
+                    output_min=[-0.05, -0.05, -0.05],
+                    kp=kp,
+                )
     return config
 
 
@@ -63,15 +82,17 @@ class TableScene(ManipulationEnv):
         robot: str = "Sawyer",
         obstacle_center_xy: tuple[float, float] | None = None,
         kp: float = 300.0,
+        control_orientation: bool = False,
         control_freq: int = 20,
         horizon: int = 10_000,
         **kwargs: Any,
     ) -> None:
         self.obstacle_center_xy = obstacle_center_xy
+        self.control_orientation = control_orientation
         self._block_init = np.concatenate([TABLE_OFFSET + [0, 0, BLOCK_HALF_SIZE[2]], [1, 0, 0, 0]])
         super().__init__(
             robots=robot,
-            controller_configs=osc_position_config(robot, kp),
+            controller_configs=osc_position_config(robot, kp, control_orientation),
             initialization_noise=None,
             use_camera_obs=False,
             has_renderer=False,

@@ -19,11 +19,13 @@ import mujoco
 import numpy as np
 
 from silo.envs import geometry as geo
-from silo.envs.scene import TableScene
+from silo.envs.scene import DOWNWARD_GRIPPER_MAT, TableScene
 
 _CALIBRATED_QPOS: dict[tuple[str, tuple[float, ...]], np.ndarray] = {}
 OSC_DELTA_M = 0.05
 """A unit action moves the OSC position target by 5 cm."""
+OSC_DELTA_RAD = 0.5
+"""A unit rotation input turns the OSC orientation target by 0.5 rad."""
 
 
 class _SawyerTask(gym.Env[np.ndarray, np.ndarray]):
@@ -36,7 +38,9 @@ class _SawyerTask(gym.Env[np.ndarray, np.ndarray]):
 
     def __init__(self, obstacle: bool, eef_start: np.ndarray, reach: tuple[np.ndarray, np.ndarray]) -> None:
         obstacle_xy = tuple(geo.push_obstacle_center()[:2]) if obstacle else None
-        self.scene = TableScene(robot="Sawyer", obstacle_center_xy=obstacle_xy)  # type: ignore[arg-type]
+        self.scene = TableScene(
+            robot="Sawyer", obstacle_center_xy=obstacle_xy, control_orientation=True  # type: ignore[arg-type]
+        )
         self._robot = self.scene.robots[0]
         self._arm = self._robot.arms[0]
         self._site_id = self._robot.eef_site_id[self._arm]
@@ -49,16 +53,45 @@ class _SawyerTask(gym.Env[np.ndarray, np.ndarray]):
 
     # -- helpers ---------------------------------------------------------------------------
     def _calibrate_start_qpos(self) -> np.ndarray:
-        """Joint angles putting the gripper at `eef_start`, found once by driving the OSC there."""
+        """Joint angles putting the gripper at `eef_start`, pointing down (`DOWNWARD_GRIPPER_MAT`).
+
+        Found once per task by damped least-squares inverse kinematics on the arm's 7 joints
+        (kinematics only, no simulation steps); raises if it does not converge to 0.1 mm.
+        """
         key = (type(self).__name__, tuple(np.round(self._eef_start, 4)))
         if key not in _CALIBRATED_QPOS:
             self.scene.set_block_init(np.array([0.3, 0.3, geo.BLOCK_REST_Z]))  # out of the way
             self.scene.reset()
-            for _ in range(150):
-                delta = np.clip((self._eef_start - self._eef_pos()) / OSC_DELTA_M, -1, 1)
-                self.scene.step(np.concatenate([delta, [self._gripper_cmd_start()]]))
-            _CALIBRATED_QPOS[key] = np.array(self.scene.sim.data.qpos[self._robot._ref_joint_pos_indexes])
+            model, data = self.scene.sim.model._model, self.scene.sim.data._data
+            qpos_idx = np.asarray(self._robot._ref_joint_pos_indexes)
+            dof_idx = np.asarray(self._robot._ref_joint_vel_indexes)
+            jac_pos, jac_rot = np.zeros((3, model.nv)), np.zeros((3, model.nv))
+            rest = np.asarray(self._robot.robot_model.init_qpos, dtype=float)
+            error = np.full(6, np.inf)
+            for _ in range(500):
+                mujoco.mj_forward(model, data)
+                error = np.concatenate([self._eef_start - self._eef_pos(), self._orientation_error()])
+                if np.linalg.norm(error) < 1e-4:
+                    break
+                mujoco.mj_jacSite(model, data, jac_pos, jac_rot, self._site_id)
+                jac = np.vstack([jac_pos, jac_rot])[:, dof_idx]
+                step = jac.T @ np.linalg.solve(jac @ jac.T + 1e-4 * np.eye(6), error)
+                # Redundancy (7 joints, 6 constraints): drift toward robosuite's default posture.
+                null = np.eye(len(dof_idx)) - np.linalg.pinv(jac) @ jac
+                data.qpos[qpos_idx] += step + 0.1 * null @ (rest - data.qpos[qpos_idx])
+            if np.linalg.norm(error) >= 1e-4:
+                raise RuntimeError(f"{self.task_id}: no joint angles put the gripper at {self._eef_start}")
+            _CALIBRATED_QPOS[key] = np.array(data.qpos[qpos_idx])
         return _CALIBRATED_QPOS[key].copy()
+
+    def _orientation_error(self) -> np.ndarray:
+        """Axis-angle (3,, rad, world frame) turning the gripper's orientation onto the downward pose."""
+        current = np.asarray(self.scene.sim.data.site_xmat[self._site_id], dtype=float).reshape(3, 3)
+        error_quat = np.empty(4)
+        mujoco.mju_mat2Quat(error_quat, (DOWNWARD_GRIPPER_MAT @ current.T).ravel())
+        rotvec = np.empty(3)
+        mujoco.mju_quat2Vel(rotvec, error_quat, 1.0)
+        return rotvec
 
     def _gripper_cmd_start(self) -> float:
         return 1.0
@@ -79,10 +112,16 @@ class _SawyerTask(gym.Env[np.ndarray, np.ndarray]):
         )
 
     def _controller_action(self, move: np.ndarray, grip: float) -> np.ndarray:
-        """Clamp a (3,) move in [-1, 1] so the OSC target stays in the reach box."""
+        """The OSC_POSE action for a (3,) move in [-1, 1] and a gripper command.
+
+        The position target is clamped to the reach box; the orientation target is always the
+        fixed downward pose `DOWNWARD_GRIPPER_MAT` (the policy never rotates the gripper), so
+        contact forces cannot roll the gripper over the course of an episode.
+        """
         eef = self._eef_pos()
         target = np.clip(eef + move * OSC_DELTA_M, self._reach_low, self._reach_high)
-        return np.concatenate([(target - eef) / OSC_DELTA_M, [grip]])
+        rot = np.clip(self._orientation_error() / OSC_DELTA_RAD, -1.0, 1.0)
+        return np.concatenate([(target - eef) / OSC_DELTA_M, rot, [grip]])
 
     def _sample_block_start(self, rng: np.random.Generator) -> np.ndarray:
         raise NotImplementedError
