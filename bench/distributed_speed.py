@@ -82,7 +82,7 @@ def bench_actor(cfg: TrainConfig, tmp: Path, episodes: int) -> dict[str, Any]:
 
     torch.set_num_threads(cfg.torch_threads)
     env = make_task(cfg.task)
-    obs_dim, act_dim, max_len = env_dims(env)
+    _, act_dim, max_len = env_dims(env)
     n_steps = episodes * max_len
     rng = np.random.default_rng(0)
 
@@ -102,7 +102,7 @@ def bench_actor(cfg: TrainConfig, tmp: Path, episodes: int) -> dict[str, Any]:
     bare_before = bare()
 
     redis = start_local_redis(dir=tmp / "redis-a", password="bench", appendfsync="always")
-    agent = SiloAgent(cfg, obs_dim, act_dim, max_len)
+    agent = SiloAgent.for_env(cfg, env)
     pub = WeightPublisher()
     weights = agent.inference_weights()
     weights.update(control_tensors(0.5, False, 100))  # policy actions (not random): inference counts

@@ -21,7 +21,7 @@ def main() -> None:
     run, dest = Path(sys.argv[1]), Path(sys.argv[2])
     cfg = read_config(run / "checkpoint")
     env = make_task(cfg.task)
-    agent = SiloAgent(cfg, env.observation_space.shape[0], env.action_space.shape[0], env.max_episode_steps)
+    agent = SiloAgent.for_env(cfg, env)
     env.close()
     load_weights(agent, run / "checkpoint")
     final = json.loads((run / "final_eval.json").read_text())

@@ -54,7 +54,6 @@ from silo.distributed.replay_redis import RedisReplayWriter, connect
 from silo.distributed.runtime import (
     ControlState,
     build_env,
-    env_dims,
     load_demo_positions,
     reachable_host,
     read_control,
@@ -206,8 +205,7 @@ class RolloutWorker:
         self._observe_step = step_hist.observe
         self._observe_act = act_hist.observe
         self.env = TimedEnv(_make_env(self.cfg.task, env_factory), self._observe_step)
-        obs_dim, act_dim, max_len = env_dims(self.env)
-        self.agent = SiloAgent(self.cfg, obs_dim, act_dim, max_len)
+        self.agent = SiloAgent.for_env(self.cfg, self.env)
         self.low = TimedPolicy(self.agent.low, self._observe_act)
         self.meta = TimedPolicy(self.agent.meta)
         self.control = ControlState()

@@ -37,7 +37,7 @@ from silo.agent import SiloAgent
 from silo.config import TrainConfig
 from silo.distributed.control import ControlPlane
 from silo.distributed.replay_redis import connect
-from silo.distributed.runtime import build_env, env_dims, load_demo_positions, reachable_host
+from silo.distributed.runtime import build_env, load_demo_positions, reachable_host
 from silo.distributed.weights_client import WeightClient
 from silo.evaluate import evaluate
 from silo.metrics import PrometheusWriter, serve_metrics, stop_metrics
@@ -78,8 +78,7 @@ class Evaluator:
         self.client = WeightClient(grpc_target, token=token)
         self.env = build_env(self.cfg.task, env_factory)
         self.demos = load_demo_positions(self.cfg.eval_demos)[: self.cfg.eval_num]
-        obs_dim, act_dim, max_len = env_dims(self.env)
-        self.agent = SiloAgent(self.cfg, obs_dim, act_dim, max_len)
+        self.agent = SiloAgent.for_env(self.cfg, self.env)
         self.prom = PrometheusWriter()
         self.metrics_port = -1
         self.next_eval = self.cfg.eval_every

@@ -184,10 +184,10 @@ class Learner:
         (out / "learner.pid").write_text(str(os.getpid()))
         self.start = time.monotonic()
         self.env = build_env(cfg.task, opts.env_factory)
-        obs_dim, act_dim, self.max_len = env_dims(self.env)
+        _, _, self.max_len = env_dims(self.env)
         self.eval_demos = load_demo_positions(cfg.eval_demos)
         load_demo_positions(cfg.train_demos)  # fail here, not in every actor, when it is missing
-        self.agent = SiloAgent(cfg, obs_dim, act_dim, self.max_len)
+        self.agent = SiloAgent.for_env(cfg, self.env)
         self.ckpt = out / "checkpoint"
         state: dict[str, Any] | None = None
         if (self.ckpt / "state.json").is_file():

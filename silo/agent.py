@@ -19,18 +19,26 @@ from silo.replay import EpisodeReplay, LowEpisode, MetaReplay, MetaTransition
 from silo.rollout import RolloutResult
 
 GOAL_DIM = 3
-"""The embedding for sub-goal checks is the object's world xyz (metres)."""
+"""The default embedding for sub-goal checks: the object's world xyz (metres). A task with
+another embedding says so with a `goal_dim` attribute (`env_goal_dim`)."""
+
+
+def env_goal_dim(env: Any) -> int:
+    """Size of `info["achieved_goal"]` for a task env: its `goal_dim` attribute, else `GOAL_DIM`."""
+    return int(getattr(getattr(env, "unwrapped", env), "goal_dim", GOAL_DIM))
 
 
 class SiloAgent:
-    def __init__(self, cfg: TrainConfig, obs_dim: int, act_dim: int, max_len: int) -> None:
+    """Both learners and their replays for one task's dimensions (obs, action, goal, episode)."""
+
+    def __init__(self, cfg: TrainConfig, obs_dim: int, act_dim: int, max_len: int, goal_dim: int = GOAL_DIM) -> None:
         self.cfg = cfg
-        self.obs_dim, self.act_dim, self.max_len = obs_dim, act_dim, max_len
+        self.obs_dim, self.act_dim, self.max_len, self.goal_dim = obs_dim, act_dim, max_len, goal_dim
         torch.manual_seed(cfg.seed)
         self.low = GoalSAC(
-            SACConfig(obs_dim, GOAL_DIM, act_dim, cfg.hidden, cfg.lr, cfg.gamma, cfg.tau, cfg.reward_scale)
+            SACConfig(obs_dim, goal_dim, act_dim, cfg.hidden, cfg.lr, cfg.gamma, cfg.tau, cfg.reward_scale)
         )
-        self.learned_meta = LearnedMeta(obs_dim, GOAL_DIM, cfg.hidden, cfg.lr, cfg.meta_gamma, cfg.tau)
+        self.learned_meta = LearnedMeta(obs_dim, goal_dim, cfg.hidden, cfg.lr, cfg.meta_gamma, cfg.tau)
         self.meta: MetaPolicy
         if cfg.meta == "learned":
             self.meta = self.learned_meta
@@ -38,12 +46,23 @@ class SiloAgent:
             self.meta = SequentialMeta()
         else:
             self.meta = RandomSkipMeta()
-        self.low_replay = EpisodeReplay(cfg.replay_episodes, max_len, obs_dim, GOAL_DIM, act_dim, cfg.threshold_m)
-        self.meta_replay = MetaReplay(cfg.replay_episodes * 4, cfg.meta_window, obs_dim, GOAL_DIM)
+        self.low_replay = EpisodeReplay(cfg.replay_episodes, max_len, obs_dim, goal_dim, act_dim, cfg.threshold_m)
+        self.meta_replay = MetaReplay(cfg.replay_episodes * 4, cfg.meta_window, obs_dim, goal_dim)
         self.rng = np.random.default_rng(cfg.seed)
         self.episodes = 0
         self.env_steps = 0
         self.updates = 0
+
+    @classmethod
+    def for_env(cls, cfg: TrainConfig, env: Any) -> SiloAgent:
+        """An agent sized for `env` (observation, action and goal sizes, episode limit)."""
+        return cls(
+            cfg,
+            int(env.observation_space.shape[0]),
+            int(env.action_space.shape[0]),
+            int(env.max_episode_steps),
+            env_goal_dim(env),
+        )
 
     # -- acting ------------------------------------------------------------------------
     def epsilon(self) -> float:

@@ -14,7 +14,14 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 META_CHOICES = ("learned", "sequential", "random-skip")
-TASK_CHOICES = ("obstacle-push", "pick-and-place")
+TASK_CHOICES = ("obstacle-push", "pick-and-place", "obstacle-push-real", "furniture-assembly")
+TASK_THRESHOLDS_M = {
+    "obstacle-push": 0.02,
+    "pick-and-place": 0.02,
+    "obstacle-push-real": 0.025,
+    "furniture-assembly": 0.02,
+}
+"""Each task's sub-goal threshold (paper Sec. 4 and App. A.4): what `threshold_m = 0` resolves to."""
 
 
 @dataclass(frozen=True)
@@ -22,7 +29,7 @@ class TrainConfig:
     """Everything that decides a training run; saved as `config.json` beside each checkpoint."""
 
     task: str = "obstacle-push"
-    """Task name: obstacle-push or pick-and-place."""
+    """Task name: obstacle-push, pick-and-place, obstacle-push-real or furniture-assembly."""
     meta: str = "learned"
     """Meta policy: learned (double DQN, Eq. 1), sequential or random-skip."""
     seed: int = 0
@@ -41,8 +48,9 @@ class TrainConfig:
     """Per-episode decay of the meta policy's epsilon: eps = max(eps_min, (1 - decay)^episodes)."""
     epsilon_min: float = 0.05
     """Floor of the meta policy's epsilon while training."""
-    threshold_m: float = 0.02
-    """Sub-goal success threshold on the embedding (metres)."""
+    threshold_m: float = 0.0
+    """Sub-goal success threshold on the embedding (metres); 0 = the task's own (2 cm, 2.5 cm for
+    obstacle-push-real), resolved when the config is made and saved resolved."""
     hidden: int = 128
     """Hidden units of every 2-layer MLP."""
     lr: float = 3e-4
@@ -75,6 +83,8 @@ class TrainConfig:
     """torch.set_num_threads for this process."""
 
     def __post_init__(self) -> None:
+        if self.threshold_m == 0.0 and self.task in TASK_THRESHOLDS_M:
+            object.__setattr__(self, "threshold_m", TASK_THRESHOLDS_M[self.task])
         checks: list[tuple[bool, str]] = [
             (self.task in TASK_CHOICES, f"task must be one of {TASK_CHOICES}"),
             (self.meta in META_CHOICES, f"meta must be one of {META_CHOICES}"),
@@ -83,7 +93,7 @@ class TrainConfig:
             (0.0 < self.meta_gamma <= 1.0, "meta_gamma must be in (0, 1]"),
             (0.0 <= self.epsilon_decay < 1.0, "epsilon_decay must be in [0, 1)"),
             (0.0 <= self.epsilon_min <= 1.0, "epsilon_min must be in [0, 1]"),
-            (self.threshold_m > 0.0, "threshold_m must be > 0"),
+            (self.threshold_m > 0.0, "threshold_m must be > 0 (or 0 for the task's own)"),
             (self.hidden > 0, "hidden must be > 0"),
             (self.lr > 0.0, "lr must be > 0"),
             (self.batch_size > 0, "batch_size must be > 0"),

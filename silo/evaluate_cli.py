@@ -32,7 +32,7 @@ def run_eval(checkpoint: Path, demos: str | None, num: int | None, keep_paths: b
         demo_list = demo_list[:num]
     env = make_task(cfg.task)
     try:
-        agent = SiloAgent(cfg, env.observation_space.shape[0], env.action_space.shape[0], env.max_episode_steps)
+        agent = SiloAgent.for_env(cfg, env)
         load_weights(agent, path)
         result = evaluate(
             env,

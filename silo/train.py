@@ -75,7 +75,7 @@ def train(
         eval_demos = eval_demos or [d.positions for d in load_demos(cfg.eval_demos)]
     env = make_task(cfg.task) if env is None else env
     out.mkdir(parents=True, exist_ok=True)
-    agent = SiloAgent(cfg, env.observation_space.shape[0], env.action_space.shape[0], env.max_episode_steps)
+    agent = SiloAgent.for_env(cfg, env)
     ckpt = out / "checkpoint"
     if resume:
         load_checkpoint(agent, ckpt)

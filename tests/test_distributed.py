@@ -203,7 +203,7 @@ def assert_exactly_once(seqs: dict[int, list[int]], expected_counts: dict[int, i
 def publisher_for(cfg: TrainConfig, env: Any) -> tuple[Any, Any, int]:
     from silo.distributed.weights_service import WeightPublisher, serve_weights
 
-    agent = SiloAgent(cfg, env.observation_space.shape[0], env.action_space.shape[0], env.max_episode_steps)
+    agent = SiloAgent.for_env(cfg, env)
     pub = WeightPublisher(config_json=json.dumps(cfg.to_dict()))
     weights = agent.inference_weights()
     weights.update(control_tensors(0.5, False, 7))

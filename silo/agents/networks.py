@@ -55,27 +55,32 @@ class Normalizer(nn.Module):
 
 
 class GoalInput(nn.Module):
-    """Builds the network input [norm(obs), norm(goal), norm(goal - object position)].
+    """Builds the network input [norm(obs), norm(goal), norm(goal[:k] - obs[:k])], k = min(3, goal).
 
-    The relative term (goal minus the object's xyz, obs[:, :3]) makes "how far is the block from
-    the sub-goal" a direct input instead of something each MLP must learn to subtract.
+    The relative term (the goal's first k entries minus the object's position, obs[:, :k]; every
+    task puts the object's position first in both) makes "how far is the object from the
+    sub-goal" a direct input instead of something each MLP must learn to subtract.
     """
 
     def __init__(self, obs_dim: int, goal_dim: int) -> None:
         super().__init__()
         self.goal_dim = goal_dim
+        self.rel_dim = min(3, goal_dim, obs_dim)
         self.obs_norm = Normalizer(obs_dim)
         self.goal_norm = Normalizer(goal_dim)
-        self.rel_norm = Normalizer(goal_dim)
-        self.out_dim = obs_dim + 2 * goal_dim
+        self.rel_norm = Normalizer(self.rel_dim)
+        self.out_dim = obs_dim + goal_dim + self.rel_dim
+
+    def _rel(self, obs: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        return goal[..., : self.rel_dim] - obs[..., : self.rel_dim]
 
     def update(self, obs: torch.Tensor, goal: torch.Tensor) -> None:
         self.obs_norm.update(obs)
         self.goal_norm.update(goal)
-        self.rel_norm.update(goal - obs[..., : self.goal_dim])
+        self.rel_norm.update(self._rel(obs, goal))
 
     def forward(self, obs: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
-        rel = goal - obs[..., : self.goal_dim]
+        rel = self._rel(obs, goal)
         return torch.cat([self.obs_norm(obs), self.goal_norm(goal), self.rel_norm(rel)], dim=-1)
 
 

@@ -39,7 +39,9 @@ class _SawyerTask(gym.Env[np.ndarray, np.ndarray]):
     def __init__(self, obstacle: bool, eef_start: np.ndarray, reach: tuple[np.ndarray, np.ndarray]) -> None:
         obstacle_xy = tuple(geo.push_obstacle_center()[:2]) if obstacle else None
         self.scene = TableScene(
-            robot="Sawyer", obstacle_center_xy=obstacle_xy, control_orientation=True  # type: ignore[arg-type]
+            robot="Sawyer",
+            obstacle_center_xy=obstacle_xy,
+            control_orientation=True,  # type: ignore[arg-type]
         )
         self._robot = self.scene.robots[0]
         self._arm = self._robot.arms[0]
