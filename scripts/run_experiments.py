@@ -17,6 +17,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 SUMMARY_FILES = ("config.json", "metrics.csv", "final_eval.json")
 
@@ -44,25 +45,45 @@ def command(task: str, meta: str, seed: int, steps: int, out: Path) -> list[str]
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--jobs", nargs="+", required=True, help="task:meta:seed[:steps]")
+    parser.add_argument("--jobs", nargs="*", default=[], help="task:meta:seed[:steps]")
+    parser.add_argument(
+        "--jobs-file", default=None, help="more jobs, one per line; re-read while running, so jobs can be appended"
+    )
     parser.add_argument("--steps", type=int, required=True)
     parser.add_argument("--parallel", type=int, default=2)
     parser.add_argument("--runs", default="runs")
     parser.add_argument("--results", default="results/runs")
     parser.add_argument("--after-pids", nargs="*", type=int, default=[], help="runs already going: count them")
     args = parser.parse_args()
-    queue = []
-    for job in args.jobs:
-        task, meta, seed, *rest = job.split(":")
-        steps = int(rest[0]) if rest else args.steps
-        name = f"{meta}-s{seed}"
-        if (Path(args.results) / task / name / "final_eval.json").is_file():
-            print(f"skip {task}/{name}: summary exists", flush=True)
-            continue
-        queue.append((task, meta, int(seed), steps, Path(args.runs) / task / name, Path(args.results) / task / name))
-    running: list[tuple[subprocess.Popen[bytes], tuple]] = []
+    queue: list[tuple[Any, ...]] = []
+    seen: set[str] = set()
+
+    def add_jobs(jobs: list[str]) -> None:
+        for job in jobs:
+            job = job.strip()
+            if not job or job.startswith("#") or job in seen:
+                continue
+            seen.add(job)
+            task, meta, seed, *rest = job.split(":")
+            steps = int(rest[0]) if rest else args.steps
+            name = f"{meta}-s{seed}"
+            if (Path(args.results) / task / name / "final_eval.json").is_file():
+                print(f"skip {task}/{name}: summary exists", flush=True)
+                continue
+            queue.append(
+                (task, meta, int(seed), steps, Path(args.runs) / task / name, Path(args.results) / task / name)
+            )
+
+    def read_jobs_file() -> None:
+        if args.jobs_file and Path(args.jobs_file).is_file():
+            add_jobs(Path(args.jobs_file).read_text().splitlines())
+
+    add_jobs(args.jobs)
+    read_jobs_file()
+    running: list[tuple[subprocess.Popen[bytes], tuple[Any, ...]]] = []
     others = list(args.after_pids)
-    while queue or running:
+    while queue or running or others:
+        read_jobs_file()
         others = [pid for pid in others if Path(f"/proc/{pid}").exists()]
         while queue and len(running) + len(others) < args.parallel:
             job = queue.pop(0)
