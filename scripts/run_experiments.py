@@ -6,7 +6,10 @@ when it ends, its summary (config.json, metrics.csv, final_eval.json) is copied 
 Re-running skips jobs whose summary exists and resumes jobs whose checkpoint exists.
 
     python scripts/run_experiments.py --steps 60000 --parallel 2 \
-        --jobs obstacle-push:learned:0 obstacle-push:sequential:0:30000 ...
+        --jobs obstacle-push:learned:0 obstacle-push:sequential:0:30000 obstacle-push:learned:0:60000:dist2
+
+A job `task:meta:seed:steps:distN` runs `silo train --distributed --actors N` into `<meta>-s<seed>-distN`
+(one distributed job at a time: they use the default ports).
 """
 
 from __future__ import annotations
@@ -20,12 +23,16 @@ from pathlib import Path
 from typing import Any
 
 SUMMARY_FILES = ("config.json", "metrics.csv", "final_eval.json")
+DIST_SUMMARY_FILES = ("run.json", "learner_summary.json")
+"""Also copied from distributed runs (job `task:meta:seed:steps:distN`, N actors)."""
 
 
-def command(task: str, meta: str, seed: int, steps: int, out: Path) -> list[str]:
+def command(task: str, meta: str, seed: int, steps: int, out: Path, actors: int = 0) -> list[str]:
+    """The `silo train` command of one job; `actors` > 0 runs it distributed (Redis + Ray)."""
     silo = [sys.executable, "-m", "silo"]
+    dist = ["--distributed", "--actors", str(actors)] if actors > 0 else []
     if (out / "checkpoint" / "config.json").is_file():
-        return [*silo, "train", "--out", str(out), "--resume", "--steps", str(steps), "--no-progress"]
+        return [*silo, "train", "--out", str(out), "--resume", "--steps", str(steps), "--no-progress", *dist]
     return [
         *silo,
         "train",
@@ -40,6 +47,7 @@ def command(task: str, meta: str, seed: int, steps: int, out: Path) -> list[str]
         "--out",
         str(out),
         "--no-progress",
+        *dist,
     ]
 
 
@@ -66,12 +74,13 @@ def main() -> None:
             seen.add(job)
             task, meta, seed, *rest = job.split(":")
             steps = int(rest[0]) if rest else args.steps
-            name = f"{meta}-s{seed}"
+            actors = int(rest[1].removeprefix("dist")) if len(rest) > 1 else 0
+            name = f"{meta}-s{seed}" + (f"-dist{actors}" if actors else "")
             if (Path(args.results) / task / name / "final_eval.json").is_file():
                 print(f"skip {task}/{name}: summary exists", flush=True)
                 continue
             queue.append(
-                (task, meta, int(seed), steps, Path(args.runs) / task / name, Path(args.results) / task / name)
+                (task, meta, int(seed), steps, Path(args.runs) / task / name, Path(args.results) / task / name, actors)
             )
 
     def read_jobs_file() -> None:
@@ -87,10 +96,10 @@ def main() -> None:
         others = [pid for pid in others if Path(f"/proc/{pid}").exists()]
         while queue and len(running) + len(others) < args.parallel:
             job = queue.pop(0)
-            task, meta, seed, steps, out, _ = job
+            task, meta, seed, steps, out, _, actors = job
             out.mkdir(parents=True, exist_ok=True)
             log = (out / "train.log").open("ab")
-            proc = subprocess.Popen(command(task, meta, seed, steps, out), stdout=log, stderr=subprocess.STDOUT)
+            proc = subprocess.Popen(command(task, meta, seed, steps, out, actors), stdout=log, stderr=subprocess.STDOUT)
             print(f"{time.strftime('%H:%M:%S')} start {task}/{meta}-s{seed} pid {proc.pid}", flush=True)
             running.append((proc, job))
         time.sleep(5)
@@ -98,12 +107,13 @@ def main() -> None:
             if proc.poll() is None:
                 continue
             running.remove((proc, job))
-            task, meta, seed, _, out, summary = job
+            task, meta, seed, _, out, summary, _ = job
             print(f"{time.strftime('%H:%M:%S')} end {task}/{meta}-s{seed} rc {proc.returncode}", flush=True)
             if proc.returncode == 0:
                 summary.mkdir(parents=True, exist_ok=True)
-                for name in SUMMARY_FILES:
-                    shutil.copy2(out / name, summary / name)
+                for name in SUMMARY_FILES + DIST_SUMMARY_FILES:
+                    if (out / name).is_file():
+                        shutil.copy2(out / name, summary / name)
 
 
 if __name__ == "__main__":
