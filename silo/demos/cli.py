@@ -2,6 +2,7 @@
 
     silo demos generate --task obstacle-push --split train [--num N] [--seed S] --out FILE
     silo demos inspect FILE [--json]
+    silo demos record-video INPUT --tag-size-m S --intrinsics fx,fy,cx,cy --out FILE  (silo.demos.video)
 
 `add_demos_subparser` registers both on the `silo` command's subparsers; each handler returns
 an exit code. A file that cannot be used prints ``error: <file>: <problem>`` on stderr and
@@ -42,6 +43,10 @@ def add_demos_subparser(subparsers: Any) -> argparse.ArgumentParser:
     ins.add_argument("file")
     ins.add_argument("--json", action="store_true", help="print a JSON object")
     ins.set_defaults(func=cmd_inspect)
+
+    from silo.demos.video import add_record_video_parser
+
+    add_record_video_parser(sub)  # `demos record-video`: AprilTag videos to a demo file
     return demos
 
 
