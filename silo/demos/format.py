@@ -48,7 +48,7 @@ __all__ = [
 ]
 
 SCHEMA_VERSION = 1
-TASKS = ("obstacle-push", "pick-and-place")
+TASKS = ("obstacle-push", "pick-and-place", "furniture-assembly")
 SPLITS = ("train", "test")
 DEMONSTRATOR = "baxter"
 QUAT_NORM_TOL = 1e-3

@@ -27,6 +27,10 @@ def demo_seeds(seed: int, num: int) -> list[int]:
 
 def record_demo(task: str, seed: int) -> tuple[np.ndarray, dict[str, Any]]:
     """Record one demonstration of `task` from its integer seed: (frames (T, 7), meta)."""
+    if task == "furniture-assembly":  # scripted part motion, no simulator
+        from silo.demos.furniture_script import record_furniture_demo_with_meta
+
+        return record_furniture_demo_with_meta(seed)
     from silo.demos import baxter
 
     if task == "obstacle-push":

@@ -12,17 +12,26 @@ import gymnasium as gym
 TASK_IDS = {
     "obstacle-push": "silo/ObstaclePush-v1",
     "pick-and-place": "silo/PickAndPlace-v1",
+    "furniture-assembly": "silo/FurnitureAssembly-v1",
 }
 
 for _name, _cls in (("silo/ObstaclePush-v1", "ObstaclePushEnv"), ("silo/PickAndPlace-v1", "PickAndPlaceEnv")):
     if _name not in gym.registry:
         gym.register(id=_name, entry_point=f"silo.envs.tasks:{_cls}", disable_env_checker=True)
+if "silo/FurnitureAssembly-v1" not in gym.registry:  # plain MuJoCo, no robosuite
+    gym.register(
+        id="silo/FurnitureAssembly-v1", entry_point="silo.envs.furniture:FurnitureAssemblyEnv", disable_env_checker=True
+    )
 
 
 def make_task(task: str, **kwargs: Any) -> Any:
     """The unwrapped task env for a task name (`obstacle-push`, `pick-and-place`)."""
     if task not in TASK_IDS:
         raise ValueError(f"unknown task {task!r}; expected one of {sorted(TASK_IDS)}")
+    if task == "furniture-assembly":
+        from silo.envs.furniture import FurnitureAssemblyEnv
+
+        return FurnitureAssemblyEnv(**kwargs)
     from silo.envs.tasks import ObstaclePushEnv, PickAndPlaceEnv
 
     cls = {"obstacle-push": ObstaclePushEnv, "pick-and-place": PickAndPlaceEnv}[task]
