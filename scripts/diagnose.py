@@ -29,7 +29,7 @@ def main() -> None:
     p.add_argument("--out", default=None)
     a = p.parse_args()
     res = run_eval(Path(a.checkpoint), a.demos, a.num, keep_paths=True)
-    demos = [d.positions for d in load_demos(a.demos)[: a.num]]
+    demos = [d.positions for d in load_demos(a.demos)[: a.num]]  # object xyz: push / pick only
     rows = []
     for demo, ep in zip(demos, res["episodes"], strict=True):
         if ep["reached"] and ep["reached"][-1] == len(demo) - 1:

@@ -198,7 +198,7 @@ class RolloutWorker:
             self.rng = np.random.default_rng(ss)
             torch.manual_seed(int(ss.generate_state(1, dtype=np.uint64)[0] % (2**63)))
 
-        self.train_demos = load_demo_positions(self.cfg.train_demos)
+        self.train_demos = load_demo_positions(self.cfg.train_demos, self.cfg.task)
         self.prom = PrometheusWriter()
         step_hist = self.prom.histograms.histogram("actor/env_step_seconds")
         act_hist = self.prom.histograms.histogram("actor/inference_seconds")

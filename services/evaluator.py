@@ -77,7 +77,7 @@ class Evaluator:
         self.ctl = ControlPlane(connect(redis_url, redis_password, socket_timeout_s=10.0, retries=2), key_prefix)
         self.client = WeightClient(grpc_target, token=token)
         self.env = build_env(self.cfg.task, env_factory)
-        self.demos = load_demo_positions(self.cfg.eval_demos)[: self.cfg.eval_num]
+        self.demos = load_demo_positions(self.cfg.eval_demos, self.cfg.task)[: self.cfg.eval_num]
         self.agent = SiloAgent.for_env(self.cfg, self.env)
         self.prom = PrometheusWriter()
         self.metrics_port = -1

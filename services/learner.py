@@ -185,8 +185,8 @@ class Learner:
         self.start = time.monotonic()
         self.env = build_env(cfg.task, opts.env_factory)
         _, _, self.max_len = env_dims(self.env)
-        self.eval_demos = load_demo_positions(cfg.eval_demos)
-        load_demo_positions(cfg.train_demos)  # fail here, not in every actor, when it is missing
+        self.eval_demos = load_demo_positions(cfg.eval_demos, cfg.task)
+        load_demo_positions(cfg.train_demos, cfg.task)  # fail here, not in every actor, when it is missing
         self.agent = SiloAgent.for_env(cfg, self.env)
         self.ckpt = out / "checkpoint"
         state: dict[str, Any] | None = None

@@ -12,6 +12,7 @@ from silo.checkpoint import load_weights, read_config
 from silo.demos.format import load_demos
 from silo.envs import make_task
 from silo.evaluate import evaluate
+from silo.subgoals import demo_subgoals
 
 
 def _resolve(path: Path) -> Path:
@@ -36,7 +37,7 @@ def run_eval(checkpoint: Path, demos: str | None, num: int | None, keep_paths: b
         load_weights(agent, path)
         result = evaluate(
             env,
-            [d.positions for d in demo_list],
+            [demo_subgoals(cfg.task, d.frames) for d in demo_list],
             agent.meta,
             agent.low,
             window_size=cfg.meta_window,

@@ -70,9 +70,10 @@ def train(
     torch.set_num_threads(cfg.torch_threads)
     if train_demos is None or eval_demos is None:
         from silo.demos.format import load_demos
+        from silo.subgoals import demo_subgoals
 
-        train_demos = train_demos or [d.positions for d in load_demos(cfg.train_demos)]
-        eval_demos = eval_demos or [d.positions for d in load_demos(cfg.eval_demos)]
+        train_demos = train_demos or [demo_subgoals(cfg.task, d.frames) for d in load_demos(cfg.train_demos)]
+        eval_demos = eval_demos or [demo_subgoals(cfg.task, d.frames) for d in load_demos(cfg.eval_demos)]
     env = make_task(cfg.task) if env is None else env
     out.mkdir(parents=True, exist_ok=True)
     agent = SiloAgent.for_env(cfg, env)

@@ -85,8 +85,9 @@ def build_env(task: str, env_factory: str | None = None) -> Any:
 _DEMO_KEY = re.compile(r"^demo_(\d+)$")
 
 
-def load_demo_positions(path: str | Path) -> list[np.ndarray]:
-    """Demonstration position arrays ((T_i, 3) float32, metres) from a demo file.
+def load_demo_positions(path: str | Path, task: str | None = None) -> list[np.ndarray]:
+    """Demonstration sub-goal arrays ((T_i, 3) float32 object xyz in metres, or the task's own
+    embedding (`silo.subgoals.demo_subgoals`) when `task` is given) from a demo file.
 
     `.npz` files (`save_demo_positions`) hold arrays `demo_0`, `demo_1`, ... read with
     `allow_pickle=False`; anything else is read with `silo.demos.format.load_demos` (the HDF5
@@ -101,8 +102,12 @@ def load_demo_positions(path: str | Path) -> list[np.ndarray]:
             demos = [np.asarray(z[k], dtype=np.float32) for k in keys]
     else:
         from silo.demos.format import load_demos
+        from silo.subgoals import demo_subgoals
 
-        demos = [np.asarray(d.positions, dtype=np.float32) for d in load_demos(str(p))]
+        demos = [
+            demo_subgoals(task, d.frames) if task else np.asarray(d.positions, dtype=np.float32)
+            for d in load_demos(str(p))
+        ]
     if not demos:
         raise ValueError(f"{p}: no demonstrations")
     for i, d in enumerate(demos):
