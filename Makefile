@@ -29,6 +29,8 @@ data: setup
 	$(BIN)/silo demos generate --task obstacle-push --split test --out data/obstacle-push-test.h5
 	$(BIN)/silo demos generate --task pick-and-place --split train --out data/pick-and-place-train.h5
 	$(BIN)/silo demos generate --task pick-and-place --split test --out data/pick-and-place-test.h5
+	$(BIN)/silo demos generate --task furniture-assembly --split train --out data/furniture-assembly-train.h5
+	$(BIN)/silo demos generate --task furniture-assembly --split test --out data/furniture-assembly-test.h5
 
 demo: setup
 	$(BIN)/python -m silo.demo_main
