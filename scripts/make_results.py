@@ -31,14 +31,21 @@ PAPER = {  # Table 1 of the paper: success (coverage)
     ("pick-and-place", "sequential"): (0.00, 0.676),
     ("pick-and-place", "random-skip"): (0.23, 0.567),
     ("pick-and-place", "learned"): (0.95, 0.811),
+    ("furniture-assembly", "sequential"): (0.00, 0.30),
+    ("furniture-assembly", "random-skip"): (0.10, 0.20),
+    ("furniture-assembly", "learned"): (0.40, 0.41),
+    ("obstacle-push-real", "random-skip"): (0.1, 0.195),
+    ("obstacle-push-real", "learned"): (0.25, 0.496),
 }
-TASKS = ("obstacle-push", "pick-and-place")
+TASKS = ("obstacle-push", "pick-and-place", "furniture-assembly", "obstacle-push-real")
 METAS = (("sequential", "Sequential"), ("random-skip", "Random-skip"), ("learned", "Meta policy (ours)"))
 
 
 def load_runs(root: Path) -> dict[tuple[str, str], list[dict]]:
     runs: dict[tuple[str, str], list[dict]] = defaultdict(list)
     for final in sorted(root.glob("*/*/final_eval.json")):
+        if "-dist" in final.parent.name:  # distributed runs: compared with their local twin in dist_vs_local
+            continue
         cfg = json.loads((final.parent / "config.json").read_text())
         with (final.parent / "metrics.csv").open() as f:
             rows = list(csv.DictReader(f))
@@ -61,8 +68,8 @@ def table(runs: dict[tuple[str, str], list[dict]]) -> str:
                 cells.append(f"{np.mean(s):.2f} ({np.mean(c):.3f}), n={len(rs)}, seeds {min(s):.2f}-{max(s):.2f}")
             else:
                 cells.append("not run")
-            p = PAPER[(task, meta)]
-            cells.append(f"{p[0]:.2f} ({p[1]:.3f})")
+            p = PAPER.get((task, meta))
+            cells.append(f"{p[0]:.2f} ({p[1]:.3f})" if p else "N/A")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -95,6 +102,36 @@ def curves(runs: dict[tuple[str, str], list[dict]], out: Path) -> list[str]:
         fig.savefig(path, dpi=120)
         plt.close(fig)
         written.append(path.name)
+    return written
+
+
+def dist_vs_local(root: Path, out: Path) -> list[str]:
+    """Issue 4 (e): for each distributed run `<meta>-s<seed>-distN`, its held-out success and
+    coverage curves against env steps beside the local run `<meta>-s<seed>` of the same config."""
+    written = []
+    for final in sorted(root.glob("*/*-dist*/final_eval.json")):
+        dist_dir = final.parent
+        local_dir = dist_dir.parent / dist_dir.name.split("-dist")[0]
+        if not (local_dir / "metrics.csv").is_file():
+            continue
+        fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
+        for run_dir, label in ((local_dir, "local (1 process)"), (dist_dir, f"distributed ({dist_dir.name})")):
+            with (run_dir / "metrics.csv").open() as f:
+                rows = [r for r in csv.DictReader(f) if r.get("source", "eval") != "final"]
+            steps = [float(r["env_steps"]) for r in rows]
+            for ax, key in zip(axes, ("success_rate", "coverage"), strict=True):
+                ax.plot(steps, [float(r[key]) for r in rows], marker="o", label=label)
+        for ax, key in zip(axes, ("held-out success rate", "held-out coverage"), strict=True):
+            ax.set_xlabel("environment steps")
+            ax.set_ylabel(key)
+            ax.set_ylim(-0.02, 1.02)
+            ax.legend(fontsize=8)
+        fig.suptitle(f"{dist_dir.parent.name}: {local_dir.name}, local vs distributed")
+        fig.tight_layout()
+        path = out / f"dist-vs-local-{dist_dir.parent.name}-{local_dir.name}.png"
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        written.append(str(path))
     return written
 
 
@@ -144,7 +181,7 @@ def main() -> None:
     docs = Path(args.docs)
     (docs / "img").mkdir(parents=True, exist_ok=True)
     print(table(runs))
-    figs = curves(runs, docs / "img")
+    figs = curves(runs, docs / "img") + dist_vs_local(Path(args.runs), docs / "img")
     if args.trajectories and Path("results/obstacle-push/config.json").is_file():
         figs.append(trajectories(Path("results/obstacle-push"), "data/obstacle-push-test.h5", docs / "img"))
     (docs / "results_table.md").write_text(table(runs) + "\n")  # pasted into docs/results.md
