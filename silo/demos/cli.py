@@ -19,7 +19,17 @@ from typing import Any
 
 import numpy as np
 
-from silo.demos.format import DEFAULT_SPLITS, SPLITS, TASKS, DemoFileError, Demonstration, load_demos, save_demos
+from silo.demos.format import (
+    DEFAULT_SPLITS,
+    SPLITS,
+    TASK_SPLITS,
+    TASKS,
+    DemoFileError,
+    Demonstration,
+    load_demos,
+    save_demos,
+    split_spec,
+)
 
 __all__ = ["add_demos_subparser", "cmd_generate", "cmd_inspect", "summarize"]
 
@@ -33,6 +43,8 @@ def add_demos_subparser(subparsers: Any) -> argparse.ArgumentParser:
     gen.add_argument("--task", required=True, choices=TASKS)
     gen.add_argument("--split", required=True, choices=SPLITS)
     defaults = ", ".join(f"{name}: {spec.num} demos, seed {spec.seed}" for name, spec in DEFAULT_SPLITS.items())
+    for task, specs in TASK_SPLITS.items():
+        defaults += f"; {task}: " + ", ".join(f"{name} {spec.num}" for name, spec in specs.items())
     gen.add_argument("--num", type=int, default=None, help=f"number of demonstrations (default per split; {defaults})")
     gen.add_argument("--seed", type=int, default=None, help="generator seed (default per split)")
     gen.add_argument("--out", required=True, help="HDF5 file to write (atomically)")
@@ -59,7 +71,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
     """Record the split and write it; one progress line per demonstration."""
     from silo.demos.splits import generate_split
 
-    spec = DEFAULT_SPLITS[args.split]
+    spec = split_spec(args.task, args.split)
     num = spec.num if args.num is None else args.num
     seed = spec.seed if args.seed is None else args.seed
     if num < 1:

@@ -4,7 +4,7 @@ One file holds one split (train or test) of one task::
 
     /                      attrs: schema_version (int, 1), task ("obstacle-push" |
                                   "pick-and-place"), split ("train" | "test"),
-                                  generator_seed (int), demonstrator ("baxter"), units ("m"),
+                                  generator_seed (int), demonstrator ("baxter" | "human-kinematic"), units ("m"),
                                   frame_spacing_m (float), num_demos (int)
     /demos/0000/frames     (T, 7) float32: block world xyz (m) + unit quaternion w-x-y-z, T >= 2
     /demos/0000            attrs: seed (int, re-creates the demo), num_frames (int), and the
@@ -37,6 +37,7 @@ __all__ = [
     "SCHEMA_VERSION",
     "SPLITS",
     "TASKS",
+    "TASK_SPLITS",
     "DemoFileError",
     "Demonstration",
     "SplitSpec",
@@ -45,12 +46,15 @@ __all__ = [
     "load_demos",
     "read_header",
     "save_demos",
+    "split_spec",
 ]
 
 SCHEMA_VERSION = 1
-TASKS = ("obstacle-push", "pick-and-place", "furniture-assembly")
+TASKS = ("obstacle-push", "pick-and-place", "furniture-assembly", "obstacle-push-real")
 SPLITS = ("train", "test")
 DEMONSTRATOR = "baxter"
+TASK_DEMONSTRATORS = {"obstacle-push-real": "human-kinematic"}
+"""The header's demonstrator where it is not `DEMONSTRATOR` (a hand push, drawn kinematically)."""
 QUAT_NORM_TOL = 1e-3
 """Quaternions must have |q| within this of 1."""
 
@@ -65,6 +69,15 @@ class SplitSpec:
 
 DEFAULT_SPLITS: dict[str, SplitSpec] = {"train": SplitSpec(seed=0, num=20), "test": SplitSpec(seed=1, num=100)}
 """Train and test use different generator seeds, so no test demonstration repeats a train one."""
+TASK_SPLITS: dict[str, dict[str, SplitSpec]] = {
+    "obstacle-push-real": {"train": SplitSpec(seed=0, num=32), "test": SplitSpec(seed=1, num=20)},
+}
+"""Tasks whose default splits are not `DEFAULT_SPLITS` (paper Sec. 4.2: 32 train, 20 test demos)."""
+
+
+def split_spec(task: str, split: str) -> SplitSpec:
+    """The default generator seed and size of `split` for `task`."""
+    return TASK_SPLITS.get(task, DEFAULT_SPLITS)[split]
 
 
 @dataclass(frozen=True)
@@ -181,7 +194,7 @@ def save_demos(
             f.attrs["task"] = task
             f.attrs["split"] = split
             f.attrs["generator_seed"] = int(seed)
-            f.attrs["demonstrator"] = DEMONSTRATOR
+            f.attrs["demonstrator"] = TASK_DEMONSTRATORS.get(task, DEMONSTRATOR)
             f.attrs["units"] = "m"
             f.attrs["frame_spacing_m"] = float(DEMO_FRAME_SPACING_M if frame_spacing_m is None else frame_spacing_m)
             f.attrs["num_demos"] = len(items)

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from silo.demos.format import DEFAULT_SPLITS, SPLITS, TASKS, Demonstration
+from silo.demos.format import DEFAULT_SPLITS, SPLITS, TASKS, Demonstration, split_spec
 
 __all__ = ["DEFAULT_SPLITS", "demo_seeds", "generate_split", "record_demo"]
 
@@ -31,6 +31,10 @@ def record_demo(task: str, seed: int) -> tuple[np.ndarray, dict[str, Any]]:
         from silo.demos.furniture_script import record_furniture_demo_with_meta
 
         return record_furniture_demo_with_meta(seed)
+    if task == "obstacle-push-real":  # a hand push drawn kinematically, no robot
+        from silo.demos.real_twin_script import record_demo as record_real_twin_demo
+
+        return record_real_twin_demo(seed)
     from silo.demos import baxter
 
     if task == "obstacle-push":
@@ -49,7 +53,7 @@ def generate_split(
     seed: int | None = None,
     progress: Callable[[int, int, Demonstration], None] | None = None,
 ) -> list[Demonstration]:
-    """Record `num` demonstrations of `task` for `split` (defaults from `DEFAULT_SPLITS`).
+    """Record `num` demonstrations of `task` for `split` (defaults from `split_spec`).
 
     `progress(i, num, demo)` is called after each one. Each demonstration's `meta` holds its
     `seed` and the sampled task (goal or milestone and target), ready for `save_demos`. Raises
@@ -59,7 +63,7 @@ def generate_split(
         raise ValueError(f"unknown split {split!r} (expected one of {', '.join(SPLITS)})")
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r} (expected one of {', '.join(TASKS)})")
-    spec = DEFAULT_SPLITS[split]
+    spec = split_spec(task, split)
     num = spec.num if num is None else int(num)
     seed = spec.seed if seed is None else int(seed)
     if num < 1:

@@ -13,11 +13,16 @@ TASK_IDS = {
     "obstacle-push": "silo/ObstaclePush-v1",
     "pick-and-place": "silo/PickAndPlace-v1",
     "furniture-assembly": "silo/FurnitureAssembly-v1",
+    "obstacle-push-real": "silo/ObstaclePushReal-v1",
 }
 
 for _name, _cls in (("silo/ObstaclePush-v1", "ObstaclePushEnv"), ("silo/PickAndPlace-v1", "PickAndPlaceEnv")):
     if _name not in gym.registry:
         gym.register(id=_name, entry_point=f"silo.envs.tasks:{_cls}", disable_env_checker=True)
+if "silo/ObstaclePushReal-v1" not in gym.registry:  # the real-robot push's simulated twin
+    gym.register(
+        id="silo/ObstaclePushReal-v1", entry_point="silo.envs.real_twin:ObstaclePushRealEnv", disable_env_checker=True
+    )
 if "silo/FurnitureAssembly-v1" not in gym.registry:  # plain MuJoCo, no robosuite
     gym.register(
         id="silo/FurnitureAssembly-v1", entry_point="silo.envs.furniture:FurnitureAssemblyEnv", disable_env_checker=True
@@ -32,6 +37,10 @@ def make_task(task: str, **kwargs: Any) -> Any:
         from silo.envs.furniture import FurnitureAssemblyEnv
 
         return FurnitureAssemblyEnv(**kwargs)
+    if task == "obstacle-push-real":
+        from silo.envs.real_twin import ObstaclePushRealEnv
+
+        return ObstaclePushRealEnv(**kwargs)
     from silo.envs.tasks import ObstaclePushEnv, PickAndPlaceEnv
 
     cls = {"obstacle-push": ObstaclePushEnv, "pick-and-place": PickAndPlaceEnv}[task]

@@ -37,12 +37,7 @@ class _SawyerTask(gym.Env[np.ndarray, np.ndarray]):
     task_id = ""
 
     def __init__(self, obstacle: bool, eef_start: np.ndarray, reach: tuple[np.ndarray, np.ndarray]) -> None:
-        obstacle_xy = tuple(geo.push_obstacle_center()[:2]) if obstacle else None
-        self.scene = TableScene(
-            robot="Sawyer",
-            obstacle_center_xy=obstacle_xy,
-            control_orientation=True,  # type: ignore[arg-type]
-        )
+        self.scene = self._make_scene(obstacle)
         self._robot = self.scene.robots[0]
         self._arm = self._robot.arms[0]
         self._site_id = self._robot.eef_site_id[self._arm]
@@ -54,6 +49,15 @@ class _SawyerTask(gym.Env[np.ndarray, np.ndarray]):
         self._gripper_cmd = 1.0
 
     # -- helpers ---------------------------------------------------------------------------
+    def _make_scene(self, obstacle: bool) -> TableScene:
+        """The robosuite scene (a hook: `silo.envs.real_twin` builds its own obstacle and rate)."""
+        obstacle_xy = tuple(geo.push_obstacle_center()[:2]) if obstacle else None
+        return TableScene(
+            robot="Sawyer",
+            obstacle_center_xy=obstacle_xy,
+            control_orientation=True,  # type: ignore[arg-type]
+        )
+
     def _calibrate_start_qpos(self) -> np.ndarray:
         """Joint angles putting the gripper at `eef_start`, pointing down (`DOWNWARD_GRIPPER_MAT`).
 
