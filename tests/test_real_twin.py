@@ -3,8 +3,8 @@
 Real robosuite/MuJoCo, no fakes: the env's API and limits, that the obstacle really stops the
 block, the out-of-boundary termination and its App. A.4 penalty in SILO's replay, the
 demonstration splits (32 train, 20 test, 10-15 frames, all through the obstacle) and a scripted,
-closed-loop push around the obstacle that reaches goals within 2.5 cm in 30 steps. About 30 s
-on 2 busy cores.
+closed-loop push around the obstacle that reaches goals within 2.5 cm in 30 steps. About 8 s of CPU:
+25 s wall on 2 cores next to two training runs, 65 s when the machine was fully loaded.
 """
 
 from __future__ import annotations
