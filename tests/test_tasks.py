@@ -22,8 +22,8 @@ from silo.envs import geometry as geo
 from silo.envs.tasks import ObstaclePushEnv, PickAndPlaceEnv
 from silo.testing.scripted import block_yaw, pick_and_place_script, push_around_obstacle
 
-PUSH_ID = "silo/ObstaclePush-v1"
-PICK_ID = "silo/PickAndPlace-v1"
+PUSH_ID = "silo/ObstaclePush-v2"
+PICK_ID = "silo/PickAndPlace-v2"
 
 
 @pytest.fixture(scope="module")

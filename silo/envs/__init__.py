@@ -1,6 +1,6 @@
 """SILO's tasks, registered with Gymnasium on import.
 
-`make_task("obstacle-push")` or `gymnasium.make("silo/ObstaclePush-v1")` give the same env.
+`make_task("obstacle-push")` or `gymnasium.make("silo/ObstaclePush-v2")` give the same env.
 """
 
 from __future__ import annotations
@@ -10,13 +10,13 @@ from typing import Any
 import gymnasium as gym
 
 TASK_IDS = {
-    "obstacle-push": "silo/ObstaclePush-v1",
-    "pick-and-place": "silo/PickAndPlace-v1",
+    "obstacle-push": "silo/ObstaclePush-v2",
+    "pick-and-place": "silo/PickAndPlace-v2",
     "furniture-assembly": "silo/FurnitureAssembly-v1",
     "obstacle-push-real": "silo/ObstaclePushReal-v1",
 }
 
-for _name, _cls in (("silo/ObstaclePush-v1", "ObstaclePushEnv"), ("silo/PickAndPlace-v1", "PickAndPlaceEnv")):
+for _name, _cls in (("silo/ObstaclePush-v2", "ObstaclePushEnv"), ("silo/PickAndPlace-v2", "PickAndPlaceEnv")):
     if _name not in gym.registry:
         gym.register(id=_name, entry_point=f"silo.envs.tasks:{_cls}", disable_env_checker=True)
 if "silo/ObstaclePushReal-v1" not in gym.registry:  # the real-robot push's simulated twin

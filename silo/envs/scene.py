@@ -11,6 +11,7 @@ All positions are world metres. The table top is at `TABLE_TOP_Z`; the table cen
 
 from __future__ import annotations
 
+import xml.etree.ElementTree as ET
 from collections import OrderedDict
 from typing import Any
 
@@ -38,6 +39,13 @@ block, it blocks every demonstration as the paper intends."""
 DOWNWARD_GRIPPER_MAT = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 """World orientation the Sawyer's gripper is held at: pointing straight down, fingers symmetric
 about the x axis (robosuite's default Sawyer pose is within 10 degrees of it)."""
+
+
+OBSTACLE_SOLREF = (0.004, 1.0)
+OBSTACLE_SOLIMP = (0.99, 0.999, 0.001)
+"""Stiff contacts for the obstacle (its geoms take priority in every pair it is in): with MuJoCo's
+soft defaults the arm squeezed the block up to 2.8 cm into the obstacle; with these it stops
+within about 0.3 mm of the face (measured by `silo.envs.real_twin`'s engineer)."""
 
 
 def osc_position_config(robot: str, kp: float = 300.0, orientation: bool = False) -> dict[str, Any]:
@@ -83,12 +91,14 @@ class TableScene(ManipulationEnv):
         obstacle_center_xy: tuple[float, float] | None = None,
         kp: float = 300.0,
         control_orientation: bool = False,
+        learner_physics: bool = False,
         control_freq: int = 20,
         horizon: int = 10_000,
         **kwargs: Any,
     ) -> None:
         self.obstacle_center_xy = obstacle_center_xy
         self.control_orientation = control_orientation
+        self.learner_physics = learner_physics
         self._block_init = np.concatenate([TABLE_OFFSET + [0, 0, BLOCK_HALF_SIZE[2]], [1, 0, 0, 0]])
         super().__init__(
             robots=robot,
@@ -148,6 +158,19 @@ class TableScene(ManipulationEnv):
             x, y = self.obstacle_center_xy
             body = self.model.worldbody.find(f"./body[@name='{self.obstacle.root_body}']")
             body.set("pos", f"{x} {y} {TABLE_TOP_Z + OBSTACLE_HALF_SIZE[2]}")
+            if self.learner_physics:
+                for geom in body.iter("geom"):
+                    geom.set("solref", " ".join(f"{v:g}" for v in OBSTACLE_SOLREF))
+                    geom.set("solimp", " ".join(f"{v:g}" for v in OBSTACLE_SOLIMP))
+                    geom.set("priority", "1")
+        if self.learner_physics and self.robots[0].name == "Sawyer":
+            # The base link is welded to the world, so MuJoCo's parent filter keeps its contact
+            # with the first arm link; that contact's friction held joint 0 still (81 N m against
+            # the 80 N m motor), making sideways moves 3-5x slower than forward ones, and curved.
+            prefix = self.robots[0].robot_model.naming_prefix
+            exclude = ET.SubElement(self.model.contact, "exclude")
+            exclude.set("body1", f"{prefix}right_arm_base_link")
+            exclude.set("body2", f"{prefix}right_l0")
 
     def _setup_references(self) -> None:
         super()._setup_references()

@@ -56,6 +56,7 @@ class _SawyerTask(gym.Env[np.ndarray, np.ndarray]):
             robot="Sawyer",
             obstacle_center_xy=obstacle_xy,
             control_orientation=True,  # type: ignore[arg-type]
+            learner_physics=True,
         )
 
     def _calibrate_start_qpos(self) -> np.ndarray:
