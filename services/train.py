@@ -236,6 +236,13 @@ def _start_learner(out: Path, env: dict[str, str], args: list[str]) -> tuple[sub
 
 
 def _wait_learner_ready(proc: subprocess.Popen[bytes], target: str, token: str, out: Path, timeout_s: float) -> None:
+    """Return once the learner serves weights, or once it has exited (whatever its code: the
+    caller's loop restarts a crashed learner and gives up on a configuration error or after
+    `learner_restarts`); raise TimeoutError if it does neither within `timeout_s`.
+
+    An exit is not an error here: the learner can be ready (and checkpointing) before this loop
+    sees it, so a crash right then (a kill -9, the OOM killer) is an ordinary restartable crash.
+    """
     import grpc
 
     from silo.distributed.weights_client import WeightClient
@@ -244,11 +251,9 @@ def _wait_learner_ready(proc: subprocess.Popen[bytes], target: str, token: str, 
     with WeightClient(target, token=token) as client:
         while True:
             if proc.poll() is not None:
-                if proc.returncode == 0:  # it came up and finished already (a very short run)
-                    return
-                raise RuntimeError(
-                    f"the learner exited with {proc.returncode} while starting:\n{_log_tail(out / 'learner.log')}"
-                )
+                if proc.returncode != 0:
+                    log.warning("the learner (pid %d) exited with %s while starting", proc.pid, proc.returncode)
+                return
             try:
                 if client.status(timeout_s=2.0).version >= 1:
                     return
@@ -266,15 +271,20 @@ def _stop_learner(run: _Run, timeout_s: float = 60.0) -> None:
         try:
             proc.wait(timeout_s)
         except subprocess.TimeoutExpired:
+            log.warning("the learner did not stop in %.0f s of SIGTERM; killing it", timeout_s)
             proc.kill()
-            proc.wait()
+            proc.wait(10.0)
     if run.learner_log is not None:
         run.learner_log.close()
         run.learner_log = None
 
 
 def _shutdown(run: _Run, reason: str) -> None:
-    """Stop everything `run` started (each step independent of the others' failures)."""
+    """Stop everything `run` started (each step independent of the others' failures).
+
+    A Ctrl-C / SIGTERM during the shutdown cuts only the step it interrupts short (the others
+    still run, so Redis and Ray are not left behind); KeyboardInterrupt is raised at the end.
+    """
     steps: list[tuple[str, Callable[[], None]]] = []
     if run.ctl is not None:
         ctl = run.ctl
@@ -317,11 +327,19 @@ def _shutdown(run: _Run, reason: str) -> None:
     if run.redis_proc is not None:
         rp = run.redis_proc
         steps.append(("redis", lambda: rp.stop(timeout_s=30.0)))
+    interrupted = False
     for name, fn in steps:
+        t = time.monotonic()
         try:
             fn()
+        except KeyboardInterrupt:
+            interrupted = True
+            log.warning("shutdown step %r interrupted; going on with the next one", name)
         except Exception:
             log.warning("shutdown step %r failed", name, exc_info=True)
+        log.info("shutdown step %r took %.1f s", name, time.monotonic() - t)
+    if interrupted:
+        raise KeyboardInterrupt
 
 
 def _write_targets(out: Path, ctl: ControlPlane, replay: str | None, extra: str | None = None) -> dict[str, str]:
@@ -486,7 +504,8 @@ def run_distributed(
             )
             pending[run.evaluator.run.remote()] = ("evaluator", 0)
         _wait_learner_ready(run.learner, target, token, out, opts.startup_timeout_s)
-        log.info("learner ready on %s (pid %d)", target, run.learner.pid)
+        if run.learner.poll() is None:
+            log.info("learner ready on %s (pid %d)", target, run.learner.pid)
 
         restarts, resubmits = 0, 0
         returned: dict[tuple[str, int], Any] = {}  # what each run() returned (its actor's counters)
@@ -509,6 +528,8 @@ def run_distributed(
                     run.learner_log.close()
                 run.learner, run.learner_log = _start_learner(out, env, learner_args)
                 _wait_learner_ready(run.learner, target, token, out, opts.startup_timeout_s)
+                if run.learner.poll() is None:
+                    log.info("restarted learner ready on %s (pid %d)", target, run.learner.pid)
                 continue
             done = ray.wait(list(pending), num_returns=len(pending), timeout=0)[0] if pending else []
             for ref in done:
@@ -655,13 +676,19 @@ def _resume_steps(out: Path) -> TrainConfig:
 
 
 def sigterm_as_interrupt() -> None:
-    """Make SIGTERM (`docker stop`, `ray job stop`, `kill`) raise KeyboardInterrupt in the main
-    thread, so `run_distributed` shuts everything down as on Ctrl-C."""
+    """Make SIGTERM (`docker stop`, `ray job stop`, `kill`) and SIGINT (Ctrl-C) raise
+    KeyboardInterrupt in the main thread, so `run_distributed` shuts everything down.
+
+    SIGINT is set explicitly too: Python keeps SIGINT ignored when the process inherits it
+    ignored (a background job `cmd &` of a non-interactive shell: scripts, CI and job runners),
+    and the driver would then ignore Ctrl-C / `kill -INT` and go on training to the end.
+    """
 
     def on_sigterm(_signum: int, _frame: Any) -> None:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGTERM, on_sigterm)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def main(argv: list[str] | None = None) -> int:

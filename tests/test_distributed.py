@@ -173,11 +173,18 @@ def kill_pid_files(*paths: Path) -> None:
                 os.kill(pid, signal.SIGKILL)
 
 
-def driver(args: list[str], env: dict[str, str], log: Path) -> subprocess.Popen[bytes]:
-    """`python -m services.train ARGS` in its own session (so the test can stop the whole tree)."""
+def driver(args: list[str], env: dict[str, str], log: Path, sigint_ignored: bool = False) -> subprocess.Popen[bytes]:
+    """`python -m services.train ARGS` in its own session (so the test can stop the whole tree).
+
+    `sigint_ignored`: start it with SIGINT ignored (`trap "" INT`, then exec), as a background
+    job of a non-interactive shell inherits it; the driver must still stop on SIGINT.
+    """
     logf = log.open("ab")
+    cmd = [PY, "-m", "services.train", *args]
+    if sigint_ignored:
+        cmd = ["/bin/sh", "-c", 'trap "" INT; exec "$0" "$@"', *cmd]
     return subprocess.Popen(
-        [PY, "-m", "services.train", *args],
+        cmd,
         cwd=ROOT,
         env=env,
         stdout=logf,
@@ -476,7 +483,8 @@ def test_learner_kill9_resumes_from_checkpoint_then_ctrl_c_and_resume(tmp_path: 
     procs: list[subprocess.Popen[bytes]] = []
     redis_after: RedisProcess | None = None
     try:
-        procs.append(driver(args, env, log))
+        # started with SIGINT ignored (as under a non-interactive shell's `&`), which the driver must override
+        procs.append(driver(args, env, log, sigint_ignored=True))
 
         def ckpt_state() -> dict[str, Any]:
             return json.loads((out / "checkpoint" / "state.json").read_text())
@@ -503,10 +511,7 @@ def test_learner_kill9_resumes_from_checkpoint_then_ctrl_c_and_resume(tmp_path: 
         try:
             code = procs[0].wait(180)
         except subprocess.TimeoutExpired:
-            # Known bug (open): after a learner restart, a component can keep retrying the already
-            # stopped Redis, so the Ctrl-C shutdown sometimes takes minutes. The kill -9 resume
-            # above is asserted strictly; only this shutdown step is reported as an expected failure.
-            pytest.xfail("Ctrl-C shutdown after a learner restart hung retrying the stopped Redis")
+            pytest.fail(f"the driver did not stop within 180 s of SIGINT:\n{log.read_text()[-3000:]}")
         assert code == 130, log.read_text()[-3000:]
         assert not alive(new_pid)
         assert not alive(redis_pid)
