@@ -1,4 +1,4 @@
-"""The `silo` command line: `silo demos ...`, `silo train ...`, `silo eval ...`.
+"""The `silo` command line: `silo demos ...`, `silo embeddings ...`, `silo train ...`, `silo eval ...`.
 
 Errors a user can fix (a bad file, a bad config value) print `error: ...` and exit 2, with no
 traceback.
@@ -81,10 +81,12 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     from silo.demos.cli import add_demos_subparser
+    from silo.embeddings.cli import add_embeddings_subparser
 
     parser = argparse.ArgumentParser(prog="silo", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
     add_demos_subparser(sub)
+    add_embeddings_subparser(sub)
 
     train_p = sub.add_parser("train", help="train SILO in one process")
     _add_config_flags(train_p)

@@ -14,6 +14,7 @@ from dataclasses import dataclass, fields
 from typing import Any
 
 META_CHOICES = ("learned", "sequential", "random-skip")
+EMBEDDING_CHOICES = ("state", "position-predictor")
 TASK_CHOICES = ("obstacle-push", "pick-and-place", "obstacle-push-real", "furniture-assembly")
 TASK_THRESHOLDS_M = {
     "obstacle-push": 0.02,
@@ -81,6 +82,11 @@ class TrainConfig:
     """Environment steps between checkpoints."""
     torch_threads: int = 1
     """torch.set_num_threads for this process."""
+    embedding: str = "state"
+    """Sub-goal embedding phi: state (the block's true xyz) or position-predictor (a CNN's xyz from
+    rendered frames, paper App. B.4; see `silo embeddings`)."""
+    embedding_weights: str = ""
+    """Folder written by `silo embeddings train`; required when embedding is position-predictor."""
 
     def __post_init__(self) -> None:
         if self.threshold_m == 0.0 and self.task in TASK_THRESHOLDS_M:
@@ -106,6 +112,11 @@ class TrainConfig:
             (self.eval_num > 0, "eval_num must be > 0"),
             (self.checkpoint_every > 0, "checkpoint_every must be > 0"),
             (self.torch_threads > 0, "torch_threads must be > 0"),
+            (self.embedding in EMBEDDING_CHOICES, f"embedding must be one of {EMBEDDING_CHOICES}"),
+            (
+                self.embedding != "position-predictor" or bool(self.embedding_weights),
+                "embedding_weights must be set when embedding is position-predictor",
+            ),
         ]
         for ok, message in checks:
             if not ok:

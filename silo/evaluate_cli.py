@@ -10,6 +10,7 @@ import torch
 from silo.agent import SiloAgent
 from silo.checkpoint import load_weights, read_config
 from silo.demos.format import load_demos
+from silo.embeddings import wrap_env
 from silo.envs import make_task
 from silo.evaluate import evaluate
 from silo.subgoals import demo_subgoals
@@ -31,7 +32,7 @@ def run_eval(checkpoint: Path, demos: str | None, num: int | None, keep_paths: b
         if num <= 0:
             raise ValueError(f"--num must be > 0 (got {num})")
         demo_list = demo_list[:num]
-    env = make_task(cfg.task)
+    env = wrap_env(make_task(cfg.task), cfg)
     try:
         agent = SiloAgent.for_env(cfg, env)
         load_weights(agent, path)

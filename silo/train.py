@@ -23,6 +23,7 @@ from tqdm import tqdm
 from silo.agent import SiloAgent
 from silo.checkpoint import load_checkpoint, save_checkpoint
 from silo.config import TrainConfig
+from silo.embeddings import wrap_env
 from silo.envs import make_task
 from silo.evaluate import evaluate
 from silo.rollout import rollout
@@ -74,7 +75,7 @@ def train(
 
         train_demos = train_demos or [demo_subgoals(cfg.task, d.frames) for d in load_demos(cfg.train_demos)]
         eval_demos = eval_demos or [demo_subgoals(cfg.task, d.frames) for d in load_demos(cfg.eval_demos)]
-    env = make_task(cfg.task) if env is None else env
+    env = wrap_env(make_task(cfg.task), cfg) if env is None else env
     out.mkdir(parents=True, exist_ok=True)
     agent = SiloAgent.for_env(cfg, env)
     ckpt = out / "checkpoint"

@@ -1,0 +1,90 @@
+"""`silo embeddings ...`: make and train the 3D position predictor (paper App. B.4).
+
+    silo embeddings collect --task T --frames N [--seed S] --out FILE.npz
+    silo embeddings train --data FILE.npz [FILE.npz ...] --epochs E [--seed S] [--batch-size B] --out DIR
+
+`train` prints one line per epoch and the held-out error in mm, and writes DIR/model.safetensors,
+DIR/predictor.json and DIR/metrics.json. Use DIR as `silo train --embedding position-predictor
+--embedding-weights DIR`. Bad files raise ValueError/FileNotFoundError, which `silo.cli` prints
+as ``error: ...`` with exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+__all__ = ["add_embeddings_subparser", "cmd_collect", "cmd_train"]
+
+TASKS = ("obstacle-push", "pick-and-place")
+
+
+def add_embeddings_subparser(subparsers: Any) -> argparse.ArgumentParser:
+    """Add `embeddings collect` and `embeddings train` to the `silo` command's subparsers."""
+    emb = subparsers.add_parser("embeddings", help="collect frames for and train the 3D position predictor")
+    sub = emb.add_subparsers(dest="embeddings_command", required=True)
+
+    col = sub.add_parser("collect", help="render frames paired with the block's true xyz to a .npz")
+    col.add_argument("--task", required=True, choices=TASKS)
+    col.add_argument("--frames", type=int, required=True, help="number of frames")
+    col.add_argument("--seed", type=int, default=0, help="generator seed (default: 0)")
+    col.add_argument("--out", required=True, help=".npz file to write (atomically)")
+    col.set_defaults(func=cmd_collect)
+
+    tr = sub.add_parser("train", help="train the position predictor CNN on a frames file")
+    tr.add_argument("--data", required=True, nargs="+", help=".npz file(s) made by `silo embeddings collect`")
+    tr.add_argument("--epochs", type=int, required=True, help="passes over the training frames")
+    tr.add_argument("--seed", type=int, default=0, help="seed of the split, init and shuffling (default: 0)")
+    tr.add_argument("--batch-size", type=int, default=4, help="mini-batch size (default: 4, the paper's)")
+    tr.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default: 1e-3)")
+    tr.add_argument("--holdout", type=float, default=0.2, help="fraction of rollouts held out (default: 0.2)")
+    tr.add_argument("--threads", type=int, default=0, help="torch threads (default: 0 = torch's choice)")
+    tr.add_argument("--out", required=True, help="folder for the weights, predictor.json and metrics.json")
+    tr.set_defaults(func=cmd_train)
+    return emb
+
+
+def cmd_collect(args: argparse.Namespace) -> int:
+    from silo.embeddings.dataset import collect
+
+    start = time.perf_counter()
+
+    def progress(done: int, total: int) -> None:
+        if done % 100 == 0 or done == total:
+            print(f"[{done}/{total}] {done / (time.perf_counter() - start):.1f} frames/s", flush=True)
+
+    frames = collect(args.task, args.frames, args.seed, args.out, progress=progress)
+    low, high = frames.positions.min(axis=0), frames.positions.max(axis=0)
+    print(
+        f"wrote {args.out}: {len(frames)} frames of {args.task}, {int(frames.episodes.max()) + 1} rollouts, "
+        f"block x {low[0]:+.3f}..{high[0]:+.3f} y {low[1]:+.3f}..{high[1]:+.3f} z {low[2]:.3f}..{high[2]:.3f} m, "
+        f"{time.perf_counter() - start:.0f} s"
+    )
+    return 0
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    import torch
+
+    from silo.embeddings.dataset import atomic_write
+    from silo.embeddings.position_predictor import heldout_error_line, save_predictor, train
+
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
+
+    def log(epoch: int, stats: dict[str, float]) -> None:
+        loss, mean_mm = stats["train_loss"], stats["mean_mm"]
+        print(f"epoch {epoch}/{args.epochs}: train loss {loss:.4f}, held-out mean {mean_mm:.1f} mm", flush=True)
+
+    data = args.data[0] if len(args.data) == 1 else args.data
+    predictor = train(data, args.epochs, args.seed, args.batch_size, args.lr, args.holdout, log=log)
+    out = Path(args.out)
+    save_predictor(predictor, out)
+    metrics = {**predictor.metrics, "data": [str(d) for d in args.data], "task": predictor.task}
+    atomic_write(out / "metrics.json", lambda f: f.write((json.dumps(metrics, indent=2) + "\n").encode()))
+    print(heldout_error_line(predictor.metrics))
+    print(f"wrote {out}/model.safetensors, predictor.json, metrics.json")
+    return 0

@@ -1,0 +1,318 @@
+"""The paper's 3D object position predictor (App. B.4) and the embedding wrapper that uses it.
+
+`PositionCNN` is the network exactly as App. B.4 describes it: a 128x128x3 frame, three 3x3
+convolutions with stride 2 and 64 channels, two fully connected layers of 128 units, ReLU after
+each, and a linear output of the block's (x, y, z). The targets are standardised per axis
+(`Normaliser`, stored with the weights) and the loss is their mean squared error, minimised with
+Adam at lr 1e-3 (mini-batches of 4 in the paper; `train` takes the size).
+
+`PositionPredictorEmbedding` swaps SILO's embedding phi(o) = `info["achieved_goal"]` for the
+prediction on a frame rendered every reset and step, so the sub-goal check (`silo.rollout`) and
+HER relabelling use what the camera sees; the true xyz stays in `info["true_achieved_goal"]`.
+The observation itself is unchanged.
+
+Weights are saved as `model.safetensors` beside `predictor.json` (camera, image size, layer
+sizes, normaliser, held-out metrics); `load_predictor` reads both without pickles.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from safetensors.torch import load_file, save
+
+from silo.embeddings.dataset import (
+    IMAGE_SIZE,
+    CameraSpec,
+    Frames,
+    SceneCamera,
+    atomic_write,
+    load_frames,
+    load_many,
+)
+
+FORMAT = "silo-position-predictor"
+FORMAT_VERSION = 1
+MIN_STD_M = 0.01
+"""Floor of the per-axis target std (m): obstacle push never lifts the block (z std ~ 0)."""
+
+
+class PositionCNN(torch.nn.Module):
+    """(B, 3, size, size) float images in [-1, 1] -> (B, 3) standardised xyz (App. B.4)."""
+
+    def __init__(self, size: int = IMAGE_SIZE, channels: int = 64, hidden: int = 128) -> None:
+        super().__init__()
+        layers: list[torch.nn.Module] = []
+        in_ch, side = 3, size
+        for _ in range(3):
+            layers += [torch.nn.Conv2d(in_ch, channels, kernel_size=3, stride=2), torch.nn.ReLU()]
+            in_ch, side = channels, (side - 3) // 2 + 1
+        self.conv = torch.nn.Sequential(*layers)
+        self.head = torch.nn.Sequential(
+            torch.nn.Flatten(),
+            torch.nn.Linear(channels * side * side, hidden),
+            torch.nn.ReLU(),
+            torch.nn.Linear(hidden, hidden),
+            torch.nn.ReLU(),
+            torch.nn.Linear(hidden, 3),
+        )
+        self.size, self.channels, self.hidden = size, channels, hidden
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return self.head(self.conv(images))
+
+
+def _to_tensor(images: np.ndarray) -> torch.Tensor:
+    """(N, H, W, 3) uint8 -> (N, 3, H, W) float32 in [-1, 1].
+
+    Centred, not [0, 1]: the frames are mostly the white table, and uncentred inputs left the
+    network at the mean-position loss for the first epochs of small runs.
+    """
+    return torch.from_numpy(np.ascontiguousarray(images)).permute(0, 3, 1, 2).float().div_(127.5).sub_(1.0)
+
+
+@dataclass(frozen=True)
+class Normaliser:
+    """Per-axis standardisation of xyz targets: z = (xyz - mean) / std, both (3,) metres."""
+
+    mean: np.ndarray
+    std: np.ndarray
+
+    @classmethod
+    def fit(cls, positions: np.ndarray) -> Normaliser:
+        return cls(positions.mean(axis=0).astype(np.float64), np.maximum(positions.std(axis=0), MIN_STD_M))
+
+    def to_dict(self) -> dict[str, list[float]]:
+        return {"mean": [float(v) for v in self.mean], "std": [float(v) for v in self.std]}
+
+
+@dataclass
+class PositionPredictor:
+    """A trained `PositionCNN` with what it needs to be used: normaliser, camera, task."""
+
+    model: PositionCNN
+    normaliser: Normaliser
+    camera: CameraSpec
+    task: str
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+    @torch.no_grad()
+    def predict(self, images: np.ndarray, batch_size: int = 256) -> np.ndarray:
+        """World xyz (m, float64) of the block: (N, 3) for (N, H, W, 3) uint8, (3,) for one frame."""
+        single = images.ndim == 3
+        batch = images[None] if single else images
+        size = self.model.size
+        if batch.ndim != 4 or batch.shape[1:] != (size, size, 3) or batch.dtype != np.uint8:
+            raise ValueError(
+                f"predict: expected (N, {size}, {size}, 3) uint8 images, got {images.shape} {images.dtype}"
+            )
+        self.model.eval()
+        out = [self.model(_to_tensor(batch[i : i + batch_size])).numpy() for i in range(0, len(batch), batch_size)]
+        xyz = np.concatenate(out).astype(np.float64) * self.normaliser.std + self.normaliser.mean
+        return xyz[0] if single else xyz
+
+
+# -- training ---------------------------------------------------------------------------------
+def split_episodes(episodes: np.ndarray, holdout: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Frame indices (train, held-out), holding out whole rollouts (about `holdout` of them)."""
+    ids = np.unique(episodes)
+    if len(ids) < 2:
+        raise ValueError(f"the held-out split needs frames of at least 2 episodes, got {len(ids)}")
+    if not 0.0 < holdout < 1.0:
+        raise ValueError(f"holdout must be in (0, 1), got {holdout}")
+    num = min(len(ids) - 1, max(1, round(holdout * len(ids))))
+    held = np.random.default_rng(seed).permutation(ids)[:num]
+    mask = np.isin(episodes, held)
+    return np.flatnonzero(~mask), np.flatnonzero(mask)
+
+
+def error_stats_mm(pred: np.ndarray, true: np.ndarray) -> dict[str, float]:
+    """Mean, median and 90th percentile of the Euclidean error, in millimetres."""
+    err = np.linalg.norm(pred - true, axis=1) * 1000.0
+    return {"mean_mm": float(err.mean()), "median_mm": float(np.median(err)), "p90_mm": float(np.percentile(err, 90))}
+
+
+def train(
+    data: Frames | str | Path | Sequence[str | Path],
+    epochs: int,
+    seed: int = 0,
+    batch_size: int = 4,
+    lr: float = 1e-3,
+    holdout: float = 0.2,
+    log: Callable[[int, dict[str, float]], None] | None = None,
+) -> PositionPredictor:
+    """Fit a `PositionCNN` to `data` (a `Frames`, an `.npz` path or several) for `epochs` passes.
+
+    About `holdout` of the rollouts are held out (whole episodes: consecutive frames are near
+    duplicates). `predictor.metrics` holds the held-out error (mean/median/p90 mm), the error of
+    always predicting the training mean (`baseline_mean_mm`), sizes and timings;
+    `log(epoch, stats)` is called after each epoch with the training loss and held-out mean mm.
+    """
+    if isinstance(data, Frames):
+        frames = data
+    else:
+        frames = load_frames(data) if isinstance(data, (str, Path)) else load_many(list(data))
+    if epochs < 1 or batch_size < 1 or lr <= 0.0:
+        raise ValueError(f"train: epochs and batch_size must be >= 1 and lr > 0 (got {epochs}, {batch_size}, {lr})")
+    size = frames.images.shape[1]
+    train_idx, held_idx = split_episodes(frames.episodes, holdout, seed)
+    torch.manual_seed(seed)
+    norm = Normaliser.fit(frames.positions[train_idx].astype(np.float64))
+    model = PositionCNN(size)
+    predictor = PositionPredictor(model, norm, frames.camera, frames.task)
+    targets = torch.from_numpy(((frames.positions - norm.mean) / norm.std).astype(np.float32))
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    gen = torch.Generator().manual_seed(seed)
+    held_true = frames.positions[held_idx].astype(np.float64)
+    start = time.perf_counter()
+    stats: dict[str, float] = {}
+    for epoch in range(1, epochs + 1):
+        model.train()
+        order = train_idx[torch.randperm(len(train_idx), generator=gen).numpy()]
+        total, count = 0.0, 0
+        for i in range(0, len(order), batch_size):
+            idx = np.sort(order[i : i + batch_size])
+            loss = torch.nn.functional.mse_loss(model(_to_tensor(frames.images[idx])), targets[idx])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total, count = total + loss.item() * len(idx), count + len(idx)
+        stats = {"train_loss": total / count, **error_stats_mm(predictor.predict(frames.images[held_idx]), held_true)}
+        if log is not None:
+            log(epoch, stats)
+    train_s = time.perf_counter() - start
+    baseline = error_stats_mm(np.broadcast_to(norm.mean, held_true.shape), held_true)
+    predictor.metrics = {
+        "heldout_mean_mm": stats["mean_mm"],
+        "heldout_median_mm": stats["median_mm"],
+        "heldout_p90_mm": stats["p90_mm"],
+        "baseline_mean_mm": baseline["mean_mm"],
+        "baseline_median_mm": baseline["median_mm"],
+        "train_loss": stats["train_loss"],
+        "num_train": len(train_idx),
+        "num_heldout": len(held_idx),
+        "epochs": epochs,
+        "batch_size": batch_size,
+        "lr": lr,
+        "seed": seed,
+        "train_s": train_s,
+        "epoch_s_per_1000_frames": train_s / epochs / len(train_idx) * 1000.0,
+    }
+    return predictor
+
+
+# -- files ------------------------------------------------------------------------------------
+WEIGHTS_FILE = "model.safetensors"
+META_FILE = "predictor.json"
+
+
+def save_predictor(predictor: PositionPredictor, out_dir: str | Path) -> None:
+    """Write `out_dir/model.safetensors` and `out_dir/predictor.json`, each atomically."""
+    out = Path(out_dir)
+    state = {k: v.detach().contiguous() for k, v in predictor.model.state_dict().items()}
+    meta = {
+        "format": FORMAT,
+        "version": FORMAT_VERSION,
+        "task": predictor.task,
+        "camera": json.loads(predictor.camera.to_json()),
+        "image_size": predictor.model.size,
+        "channels": predictor.model.channels,
+        "hidden": predictor.model.hidden,
+        "normaliser": predictor.normaliser.to_dict(),
+        "metrics": predictor.metrics,
+    }
+    atomic_write(out / WEIGHTS_FILE, lambda f: f.write(save(state)))
+    atomic_write(out / META_FILE, lambda f: f.write((json.dumps(meta, indent=2) + "\n").encode()))
+
+
+def load_predictor(path: str | Path) -> PositionPredictor:
+    """Read a folder written by `save_predictor` (or its predictor.json / model.safetensors)."""
+    folder = Path(path)
+    if folder.is_file():
+        folder = folder.parent
+    meta_path, weights_path = folder / META_FILE, folder / WEIGHTS_FILE
+    for p in (meta_path, weights_path):
+        if not p.is_file():
+            raise FileNotFoundError(f"{p}: no such file (expected a folder written by `silo embeddings train`)")
+    try:
+        meta = json.loads(meta_path.read_text())
+        if meta.get("format") != FORMAT or meta.get("version") != FORMAT_VERSION:
+            raise ValueError(f"format {meta.get('format')!r} version {meta.get('version')!r}")
+        model = PositionCNN(int(meta["image_size"]), int(meta["channels"]), int(meta["hidden"]))
+        mean, std = (np.asarray(meta["normaliser"][k], dtype=np.float64) for k in ("mean", "std"))
+        if mean.shape != (3,) or std.shape != (3,) or not np.all(std > 0) or not np.all(np.isfinite(mean)):
+            raise ValueError("normaliser must hold a finite (3,) mean and a positive (3,) std")
+        camera = CameraSpec.from_json(json.dumps(meta["camera"]))
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"{meta_path}: not a position predictor description ({exc})") from exc
+    try:
+        state = load_file(str(weights_path))
+        model.load_state_dict(state, strict=True)
+    except (RuntimeError, OSError, ValueError) as exc:
+        raise ValueError(f"{weights_path}: weights do not fit the network in {meta_path.name} ({exc})") from exc
+    return PositionPredictor(model, Normaliser(mean, std), camera, str(meta["task"]), dict(meta.get("metrics", {})))
+
+
+# -- the embedding ----------------------------------------------------------------------------
+class PositionPredictorEmbedding(gym.Wrapper[np.ndarray, np.ndarray, np.ndarray, np.ndarray]):
+    """Replace `info["achieved_goal"]` by the predicted block xyz (m) on every reset and step.
+
+    The wrapped env must be a robosuite-backed task (`env.unwrapped.scene`) of the predictor's
+    task; each frame is rendered from the predictor's camera. `info["true_achieved_goal"]` keeps
+    the simulator's xyz, and `last_frame` the (H, W, 3) uint8 frame the prediction came from.
+    """
+
+    def __init__(self, env: gym.Env[np.ndarray, np.ndarray], predictor: PositionPredictor) -> None:
+        super().__init__(env)
+        task = env.unwrapped
+        scene = getattr(task, "scene", None)
+        if scene is None:
+            raise ValueError(f"position-predictor embedding: {type(task).__name__} has no robosuite scene to render")
+        task_id = getattr(task, "task_id", "")
+        if predictor.task and task_id != predictor.task:
+            raise ValueError(f"position-predictor embedding: trained on {predictor.task!r}, env is {task_id!r}")
+        self.predictor = predictor
+        self.camera = SceneCamera(scene, predictor.camera, predictor.model.size)
+        self.last_frame: np.ndarray | None = None
+
+    @property
+    def max_episode_steps(self) -> int:
+        return int(getattr(self.env, "max_episode_steps"))  # noqa: B009
+
+    def _embed(self, info: dict[str, Any]) -> dict[str, Any]:
+        self.last_frame = self.camera.render()
+        info = dict(info)
+        info["true_achieved_goal"] = info["achieved_goal"]
+        info["achieved_goal"] = self.predictor.predict(self.last_frame)
+        return info
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        obs, info = self.env.reset(seed=seed, options=options)
+        return obs, self._embed(info)
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return obs, float(reward), terminated, truncated, self._embed(info)
+
+    def close(self) -> None:
+        self.camera.close()
+        super().close()
+
+
+def heldout_error_line(metrics: dict[str, Any]) -> str:
+    """One human line of a predictor's held-out error (used by the CLI)."""
+    return (
+        f"held-out error: mean {metrics['heldout_mean_mm']:.1f} mm, median {metrics['heldout_median_mm']:.1f} mm, "
+        f"p90 {metrics['heldout_p90_mm']:.1f} mm (predicting the mean position: {metrics['baseline_mean_mm']:.1f} mm; "
+        f"{metrics['num_train']} train / {metrics['num_heldout']} held-out frames)"
+    )

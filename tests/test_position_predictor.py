@@ -1,0 +1,154 @@
+"""The 3D position predictor (paper App. B.4) on real robosuite frames rendered offscreen.
+
+One small collection (Obstacle push, `NUM_FRAMES` frames) and one short training run are shared
+by the tests: the held-out error must be well below that of always predicting the mean
+position, a save/load round trip must predict identically, and the embedding wrapper must put
+the prediction in `info["achieved_goal"]`. Bad files must fail naming the file and the field.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # before anything imports mujoco
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from silo.config import TrainConfig
+from silo.embeddings import wrap_env
+from silo.embeddings.dataset import CameraSpec, collect, load_frames, load_many
+from silo.embeddings.position_predictor import (
+    PositionPredictor,
+    PositionPredictorEmbedding,
+    load_predictor,
+    save_predictor,
+    train,
+)
+from silo.envs import make_task
+
+NUM_FRAMES = 300
+EPOCHS = 10
+
+
+@pytest.fixture(scope="module")
+def frames_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("frames") / "push.npz"
+    collect("obstacle-push", NUM_FRAMES, seed=1, out_path=path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def predictor(frames_file: Path) -> PositionPredictor:
+    torch.set_num_threads(1)
+    return train(frames_file, epochs=EPOCHS, seed=0)
+
+
+def test_collected_frames(frames_file: Path) -> None:
+    frames = load_frames(frames_file)
+    assert frames.images.shape == (NUM_FRAMES, 128, 128, 3) and frames.images.dtype == np.uint8
+    assert frames.positions.shape == (NUM_FRAMES, 3) and frames.positions.dtype == np.float32
+    assert frames.task == "obstacle-push"
+    assert np.ptp(frames.positions[:, 0]) > 0.3 and np.ptp(frames.positions[:, 1]) > 0.3  # spread on the table
+    assert frames.images.std(axis=0).mean() > 5.0  # frames differ (the arm and block move)
+
+
+def test_learns_far_better_than_the_mean(predictor: PositionPredictor) -> None:
+    m = predictor.metrics
+    assert m["num_heldout"] > 0 and m["baseline_mean_mm"] > 50.0
+    assert m["heldout_median_mm"] < 0.5 * m["baseline_median_mm"], m
+    assert m["heldout_mean_mm"] < 0.7 * m["baseline_mean_mm"], m
+
+
+def test_save_load_round_trip(predictor: PositionPredictor, frames_file: Path, tmp_path: Path) -> None:
+    save_predictor(predictor, tmp_path / "pp")
+    loaded = load_predictor(tmp_path / "pp")
+    images = load_frames(frames_file).images[:16]
+    np.testing.assert_array_equal(loaded.predict(images), predictor.predict(images))
+    assert loaded.camera == predictor.camera and loaded.task == "obstacle-push"
+    assert loaded.metrics["heldout_mean_mm"] == predictor.metrics["heldout_mean_mm"]
+    (tmp_path / "pp" / "model.safetensors").write_bytes(b"\x08\x00\x00\x00\x00\x00\x00\x00{}      ")
+    with pytest.raises(ValueError, match=r"model.safetensors"):
+        load_predictor(tmp_path / "pp")
+
+
+def test_wrapper_replaces_achieved_goal(predictor: PositionPredictor, tmp_path: Path) -> None:
+    save_predictor(predictor, tmp_path / "pp")
+    cfg = TrainConfig(embedding="position-predictor", embedding_weights=str(tmp_path / "pp"))
+    env = wrap_env(make_task("obstacle-push"), cfg)
+    try:
+        assert isinstance(env, PositionPredictorEmbedding) and env.max_episode_steps == 50
+        _, info = env.reset(seed=0)
+        for step in range(4):
+            assert env.last_frame is not None
+            np.testing.assert_array_equal(info["achieved_goal"], predictor.predict(env.last_frame))
+            assert info["true_achieved_goal"].shape == (3,)
+            assert not np.allclose(info["achieved_goal"], info["true_achieved_goal"], atol=1e-6)
+            if step < 3:
+                info = env.step(np.array([1.0, 0.0], dtype=np.float32))[4]
+    finally:
+        env.close()
+    state_env = make_task("obstacle-push")
+    try:
+        assert wrap_env(state_env, TrainConfig()) is state_env
+    finally:
+        state_env.close()
+
+
+def test_config_requires_weights() -> None:
+    with pytest.raises(ValueError, match="embedding_weights"):
+        TrainConfig(embedding="position-predictor")
+    with pytest.raises(ValueError, match="embedding"):
+        TrainConfig(embedding="pixels")
+
+
+def _frames(n: int = 4) -> dict[str, np.ndarray]:
+    return {
+        "images": np.zeros((n, 128, 128, 3), np.uint8),
+        "positions": np.zeros((n, 3), np.float32),
+        "episodes": np.arange(n, dtype=np.int32),
+        "task": np.array("obstacle-push"),
+        "camera": np.array(CameraSpec().to_json()),
+    }
+
+
+@pytest.mark.parametrize(
+    ("change", "match"),
+    [
+        ({"images": np.zeros((4, 64, 64, 3), np.uint8)}, "'images'"),
+        ({"images": np.zeros((4, 128, 128, 3), np.float32)}, "'images'"),
+        ({"positions": np.zeros((4, 2), np.float32)}, "'positions'"),
+        ({"positions": np.array([[0, 0, 0], [0, np.nan, 0], [0, 0, 0], [0, 0, 0]], np.float32)}, "'positions'.*row 1"),
+        ({"episodes": np.zeros(3, np.int32)}, "'episodes'"),
+    ],
+)
+def test_bad_frames_files(tmp_path: Path, change: dict[str, np.ndarray], match: str) -> None:
+    path = tmp_path / "bad.npz"
+    np.savez_compressed(path, **{**_frames(), **change})
+    with pytest.raises(ValueError, match=rf"bad\.npz.*{match}"):
+        load_frames(path)
+
+
+def test_load_many_keeps_rollouts_apart(tmp_path: Path) -> None:
+    for name in ("a.npz", "b.npz"):
+        np.savez_compressed(tmp_path / name, **_frames())
+    frames = load_many([tmp_path / "a.npz", tmp_path / "b.npz"])
+    assert len(frames) == 8 and len(np.unique(frames.episodes)) == 8
+
+
+def test_missing_and_unreadable_files(tmp_path: Path) -> None:
+    with pytest.raises(FileNotFoundError, match=r"nope.npz"):
+        load_frames(tmp_path / "nope.npz")
+    arrays = _frames()
+    del arrays["positions"]
+    np.savez_compressed(tmp_path / "short.npz", **arrays)
+    with pytest.raises(ValueError, match=r"short.npz.*positions"):
+        load_frames(tmp_path / "short.npz")
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match=r"junk.npz"):
+        load_frames(tmp_path / "junk.npz")
+    with pytest.raises(FileNotFoundError, match=r"predictor.json"):
+        load_predictor(tmp_path / "no-model")
