@@ -31,6 +31,8 @@ data: setup
 	$(BIN)/silo demos generate --task pick-and-place --split test --out data/pick-and-place-test.h5
 	$(BIN)/silo demos generate --task furniture-assembly --split train --out data/furniture-assembly-train.h5
 	$(BIN)/silo demos generate --task furniture-assembly --split test --out data/furniture-assembly-test.h5
+	$(BIN)/silo demos generate --task obstacle-push-real --split train --out data/obstacle-push-real-train.h5
+	$(BIN)/silo demos generate --task obstacle-push-real --split test --out data/obstacle-push-real-test.h5
 
 demo: setup
 	$(BIN)/python -m silo.demo_main
