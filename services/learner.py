@@ -171,6 +171,8 @@ class Learner:
         self.opts = opts or LearnerOptions()
         self._interrupt = threading.Event()
         self.final: dict[str, Any] | None = None
+        # read by the gRPC Status handler, which answers from before the end of `_setup`
+        self.updates_per_s = self.episodes_per_s = self.steps_per_s = 0.0
 
     def request_stop(self) -> None:
         """Stop after the current gradient step, checkpoint and make `run` raise LearnerInterrupted."""
@@ -203,7 +205,8 @@ class Learner:
                 self.limiter.load_state(state["limiter"])
         self.publish_every = opts.publish_every or max(1, spi)
 
-        self.redis = connect(opts.redis_url, opts.redis_password)
+        # once stopping, Redis commands fail at once instead of retrying ~10 s each (Redis may be gone)
+        self.redis = connect(opts.redis_url, opts.redis_password, stop=self._interrupt)
         self.keys = ReplayKeys(opts.key_prefix)
         self.ctl = ControlPlane(self.redis, opts.key_prefix)
         self.recent: deque[tuple[int, int, bool]] = deque(maxlen=50)
@@ -252,7 +255,6 @@ class Learner:
         self.sample_idle_s = 0.0
         self.insert_held = 0
         self._rate_mark = (time.monotonic(), self.agent.updates, self.agent.episodes, self.agent.env_steps)
-        self.updates_per_s = self.episodes_per_s = self.steps_per_s = 0.0
         self._start_steps = self.agent.env_steps
         self.next_ckpt = (self.agent.env_steps // cfg.checkpoint_every + 1) * cfg.checkpoint_every
         self._set_progress()

@@ -22,8 +22,12 @@ Takes every `silo train` config flag. What it runs:
 5. The replay stats Prometheus exporter (in this process).
 
 It ends when the learner has trained `cfg.steps` env steps and written `final_eval.json`, or
-on Ctrl-C / SIGTERM; either way it stops the actors, the learner (which checkpoints), Ray (if it
-started it) and Redis (if it started it: SIGTERM, so the AOF is flushed), in that order.
+on Ctrl-C / SIGINT / SIGTERM (also when started with SIGINT ignored, as `cmd &` in a script);
+either way it stops the actors, the learner (which checkpoints), Ray (if it started it) and
+Redis (if it started it: SIGTERM, so the AOF is flushed), in that order. The local redis-server
+runs in a session of its own, so a terminal's Ctrl-C (sent to the whole process group) does not
+stop it before the others; once the shutdown starts, no Redis command is retried (each step has
+a bounded wait: actors 10 + 15 s, learner 60 s, Redis 30 s, then SIGKILL).
 
 Ports (`--metrics-port` P, default 9100; P = 0 gives free ports everywhere): learner P, replay
 stats P + 1, evaluator P + 2, actor i P + 10 + i; gRPC weights `--grpc-port` (default 50051,
@@ -44,6 +48,7 @@ import secrets
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -114,6 +119,8 @@ class _Run:
         self.ctl: ControlPlane | None = None
         self.pending: dict[Any, tuple[str, int]] = {}
         """Running `run()` calls: object ref -> ("actor", index) or ("evaluator", 0)."""
+        self.stopping = threading.Event()
+        """Set when the shutdown starts: the driver's Redis client stops retrying failed commands."""
 
 
 def ensure_generated_code() -> None:
@@ -285,6 +292,7 @@ def _shutdown(run: _Run, reason: str) -> None:
     A Ctrl-C / SIGTERM during the shutdown cuts only the step it interrupts short (the others
     still run, so Redis and Ray are not left behind); KeyboardInterrupt is raised at the end.
     """
+    run.stopping.set()  # one attempt per Redis command from here on: Redis may be gone already
     steps: list[tuple[str, Callable[[], None]]] = []
     if run.ctl is not None:
         ctl = run.ctl
@@ -417,11 +425,12 @@ def run_distributed(
                 password=password,
                 appendfsync="always",
                 extra_config={"pidfile": str(data / "redis.pid"), "bind": bind},
+                new_session=True,  # a Ctrl-C to the terminal's process group must not stop it first
             )
             redis_url = f"redis://{host}:{run.redis_proc.port}/0"
         else:
             redis_url = opts.redis_url
-        run.ctl = ControlPlane(connect(redis_url, password, socket_timeout_s=10.0), opts.key_prefix)
+        run.ctl = ControlPlane(connect(redis_url, password, socket_timeout_s=10.0, stop=run.stopping), opts.key_prefix)
         if resume:
             run.ctl.clear_stop()  # the previous driver's "stop" must not stop the new actors
         else:

@@ -47,8 +47,12 @@ class RedisProcess:
     `url` carries no password (pass `password` to clients, or set SILO_REDIS_PASSWORD).
     """
 
-    def __init__(self, binary: str, port: int, dir: Path, password: str | None, conf: Path) -> None:
+    def __init__(
+        self, binary: str, port: int, dir: Path, password: str | None, conf: Path, new_session: bool = False
+    ) -> None:
         self.binary, self.port, self.dir, self.password, self.conf = binary, port, dir, password, conf
+        self.new_session = new_session
+        """Run the server in a session (and process group) of its own: see `start_local_redis`."""
         self.proc: subprocess.Popen[bytes] | None = None
 
     @property
@@ -82,6 +86,7 @@ class RedisProcess:
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
+            start_new_session=self.new_session,
         )
         deadline = time.monotonic() + timeout_s
         client = self.client(socket_connect_timeout=0.5, socket_timeout=1.0, retry_on_error=[])
@@ -150,14 +155,18 @@ def start_local_redis(
     appendfsync: AppendFsync = "always",
     extra_config: dict[str, str] | None = None,
     timeout_s: float = 10.0,
+    new_session: bool = False,
 ) -> RedisProcess:
     """Start `redis-server` on 127.0.0.1:`port` (0: a free port) with data in `dir`.
 
     AOF persistence is on by default with `appendfsync always` (every acknowledged write is on
     disk before the reply; see docs/replay.md for the cost); RDB snapshots are off, eviction is
     off (`noeviction`: a full server refuses writes instead of dropping episodes).
-    `extra_config` adds/overrides config directives (name -> value). Raises `RedisStartError`
-    if the binary is missing or the server does not answer PING within `timeout_s`.
+    `extra_config` adds/overrides config directives (name -> value). `new_session`: start the
+    server in a session of its own, so a signal to the caller's process group (Ctrl-C in a
+    terminal, `kill -INT -PGID`) does not stop it under its clients; the caller then owns its
+    stop (and a killed caller leaves it running: stop it by its pid file). Raises
+    `RedisStartError` if the binary is missing or the server does not answer PING within `timeout_s`.
     """
     binary = redis_server_binary()
     if binary is None:
@@ -192,7 +201,7 @@ def start_local_redis(
         fd = os.open(conf, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
         with os.fdopen(fd, "w") as f:
             f.write("".join(f"{k} {v}\n" for k, v in cfg.items()))
-        rp = RedisProcess(binary, p, data, password, conf)
+        rp = RedisProcess(binary, p, data, password, conf, new_session=new_session)
         try:
             rp.start(timeout_s)
             return rp

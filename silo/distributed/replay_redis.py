@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import logging
 import os
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -133,11 +134,19 @@ def _not_auth_error(error: Exception) -> bool:
     return not isinstance(error, redis.AuthenticationError)
 
 
-def _retry(retries: int) -> Retry:
+def _retry(retries: int, stop: threading.Event | None = None) -> Retry:
     """Exponential backoff retries on connection errors, but none on a refused password
-    (redis-py's `AuthenticationError` is a `ConnectionError`, which would retry it ~10 s)."""
+    (redis-py's `AuthenticationError` is a `ConnectionError`, which would retry it ~10 s), and
+    none once `stop` is set (checked at every failure, so it also ends a retry loop under way)."""
+    is_retryable = _not_auth_error
+    if stop is not None:
+        # a plain closure: redis-py deep-copies the Retry into every connection, and deepcopy
+        # keeps functions (and so this Event) shared, where it would copy a bound method's object
+        def is_retryable(error: Exception) -> bool:
+            return not stop.is_set() and _not_auth_error(error)
+
     try:
-        return Retry(ExponentialBackoff(cap=2.0, base=0.05), retries, is_retryable=_not_auth_error)
+        return Retry(ExponentialBackoff(cap=2.0, base=0.05), retries, is_retryable=is_retryable)
     except TypeError:  # redis-py < 8 has no is_retryable
         return Retry(ExponentialBackoff(cap=2.0, base=0.05), retries)
 
@@ -148,6 +157,7 @@ def connect(
     *,
     socket_timeout_s: float = 30.0,
     retries: int = 8,
+    stop: threading.Event | None = None,
 ) -> redis.Redis:
     """A redis-py client (bytes replies) for `url`.
 
@@ -157,6 +167,10 @@ def connect(
     about 10 s in all) on connection errors, timeouts and "loading the dataset" replies, which
     is enough to ride through a Redis restart, but not on a refused password. Retrying is safe
     for the replay's commands: the insert script is idempotent and the mirror only reads.
+
+    `stop`: once this event is set (a shutdown), a failing command is not retried any more, and
+    a retry loop under way ends at its next failure: a process that is stopping must not spend
+    ~10 s per command on a Redis that is already gone.
     """
     if password is None:
         password = os.environ.get(PASSWORD_ENV) or None
@@ -165,7 +179,7 @@ def connect(
         password=password,
         socket_timeout=socket_timeout_s,
         socket_connect_timeout=min(socket_timeout_s, 5.0),
-        retry=_retry(retries),
+        retry=_retry(retries, stop),
         retry_on_error=[redis.ConnectionError, redis.TimeoutError],
         decode_responses=False,
         protocol=2,
