@@ -1,35 +1,8 @@
-"""Scripted Sawyer controllers that show the tasks are solvable (used by tests and benchmarks).
-
-Obstacle push: `push_around_obstacle` pushes the block around the obstacle to a goal inside one
-50-step episode. The closed gripper is a pusher about 4 cm wide across y and 1 cm thick across
-x, so the block is pushed on one *face* at a time (`FacePusher`): on its -x face to carry it
-forward, steering it a little sideways by friction (the block follows only about a third of
-the gripper's sideways motion), and on its +y or -y face for pure sideways pushes. While it
-pushes, the gripper is kept at the face centre (offset a little against the block's yaw) and
-slows down near the end of each leg; between faces it goes around the block through stand-off
-points clear of its corners, since the OSC gripper lags a step or two behind its target.
-`plan_push` picks the legs: the block passes the obstacle on one side with its footprint at
-least `OBSTACLE_MARGIN_M` outside the obstacle's.
-
-How far this gets in 50 steps (measured on 100 episodes, goals uniform in x [0.22, 0.30] and
-y [-0.10, 0.10], seeded starts): the block ends within 2 cm of the goal without touching the
-obstacle in 40% of them; 69% where the block starts at y > 3 mm (it then passes on the +y side;
-all goals with y >= 0 and most with y >= -0.05 work), 13% for the other starts. What limits it
-is the env's pushing physics, not the step count alone: the fingers drag the block sideways
-only about 0.4 m per m of forward push toward +y and almost not at all toward -y (the gripper
-is rolled ~16 degrees, so its +y fingertip hangs lower, and turned ~10 degrees about z), and a
-push on the block's -y face (toward +y) jams the block into the table. So starts at y <= 3 mm
-need a sideways push before the obstacle, which costs ~25 of the 50 steps. Successful
-episodes first come within 2 cm at step ~46 (median), so there is little slack either.
-
-Pick-and-place: `pick_and_place_script` grasps the block at the table centre, lifts it, carries
-it to a target and holds it there.
-
-All positions are world metres; actions follow the task envs (5 cm of OSC target per unit).
-"""
+"""PLACEHOLDER"""
 
 from __future__ import annotations
 
+import heapq
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -39,18 +12,32 @@ from silo.envs import geometry as geo
 
 OSC_DELTA_M = 0.05
 """A unit action moves the OSC position target by 5 cm (as in `silo.envs.tasks`)."""
-STEP_M_PER_UNIT = 0.015
-"""Steady gripper speed per unit action: about 1.5 cm per 20 Hz control step."""
+STEP_M_PER_UNIT = 0.017
+"""Steady gripper speed per unit action at the push height: 1.6-1.7 cm per 20 Hz control step
+along x or y alike (half of it in the first step from rest), with under 0.05 cm of drift across."""
+GRIPPER_HALF_XY = np.array([0.005, 0.022])
+"""Half-extents (m) of the closed fingers' footprint about the gripper site: 1 cm thick across x,
+4.4 cm across y, symmetric (from the finger geoms; the fingers close within 4 steps of a reset,
+and their tips stay 1.1 cm above the table whichever way the gripper moves)."""
 OBSTACLE_MARGIN_M = 0.007
 """The planned path keeps the (unturned) block's footprint this far outside the obstacle's; the
-block yaws by up to ~15 degrees while pushed, which widens its footprint by up to 0.5 cm."""
+block yaws by up to ~10 degrees while pushed, which widens its footprint by up to 0.4 cm."""
 PASS_Y_M = float(geo.OBSTACLE_HALF_SIZE[1] + geo.BLOCK_HALF_SIZE[1]) + OBSTACLE_MARGIN_M
-"""|y| of the block centre while it passes the obstacle (0.04 touches it when unturned)."""
-SIDEWAYS_PER_FORWARD: dict[float, float] = {1.0: 0.4, -1.0: 0.0}
-"""How far (m) a forward push on the -x face can be relied on to move the block toward +y
-(key 1.0) or -y (key -1.0) per metre forward. Measured 0.3-0.5 toward +y but only 0.05-0.25
-toward -y, erratically (the fingers are turned about 10 degrees about z, and the +y fingertip
-hangs about 6 mm lower than the other), so plans do not count on any drift toward -y."""
+"""|y| of the block centre while it passes the obstacle (0.04 touches it when unturned). The
+gripper pushing it is then 0.5 cm clear of the (5 cm tall) obstacle, which it cannot pass over."""
+_OBSTACLE_XY = geo.push_obstacle_center()[:2]
+PASS_X_M = (
+    float(_OBSTACLE_XY[0] - geo.OBSTACLE_HALF_SIZE[0] - geo.BLOCK_HALF_SIZE[0]) - OBSTACLE_MARGIN_M,
+    float(_OBSTACLE_XY[0] + geo.OBSTACLE_HALF_SIZE[0] + geo.BLOCK_HALF_SIZE[0] + 2 * GRIPPER_HALF_XY[0]) + 0.003,
+)
+"""Block-centre x between which it must be at |y| >= `PASS_Y_M`: from where its footprint comes
+within the margin of the obstacle's until the gripper pushing its -x face is past the obstacle."""
+SIDEWAYS_PER_FORWARD = 0.25
+"""How far (m) a forward push on the -x face can be relied on to move the block sideways (either
+way) per metre forward. The block follows the fingers' sideways motion only inside a narrow
+friction cone: moving at 15 degrees the fingers take it along at 9-14 degrees, at 30 degrees at
+16-21 degrees while they slide along the face, turning the block by 5-20 degrees; pushes
+planned at 0.2-0.5 achieved 0.12-0.3 over the first 11 cm."""
 
 FACE_NORMALS: dict[str, np.ndarray] = {
     "-x": np.array([-1.0, 0.0]),
@@ -60,14 +47,19 @@ FACE_NORMALS: dict[str, np.ndarray] = {
 }
 """Outward normal (xy) of each block face; pushing on a face moves the block along -normal."""
 PUSH_FACES = ("-x", "+y", "-y")
-FACE_CONTACT_M: dict[str, float] = {"-x": 0.025, "+y": 0.041, "-y": 0.043}
-"""Gripper site to block centre, along the face normal, when the closed fingers touch the face
-(measured: the fingers are 1 cm thick across x and span about 4 cm across y)."""
-FACE_LATERAL_M: dict[str, float] = {"-x": 0.004, "+y": 0.004, "-y": -0.004}
-"""Gripper site offset along the face (the normal turned +90 degrees) that puts the middle of
-the fingers at the face centre."""
-FACE_MAX_ANGLE_RAD: dict[str, float] = {"-x": np.deg2rad(40.0), "+y": np.deg2rad(15.0), "-y": np.deg2rad(15.0)}
+FACE_CONTACT_M: dict[str, float] = {
+    face: float(geo.BLOCK_HALF_SIZE[0] + GRIPPER_HALF_XY[0 if face[1] == "x" else 1]) for face in FACE_NORMALS
+}
+"""Gripper site to block centre, along the face normal, when the closed fingers touch the face:
+0.025 on the x faces, 0.042 on the y faces (measured 24.7-25.6 mm and 41.9-42.9 mm)."""
+FACE_MAX_ANGLE_RAD: dict[str, float] = {"-x": np.deg2rad(45.0), "+y": np.deg2rad(15.0), "-y": np.deg2rad(15.0)}
 """Largest angle between the gripper's motion and the face's push direction."""
+ROUTE_CLEARANCE_M = 0.006
+"""On the way around the block (or the obstacle) the fingers stay this far from it; the OSC
+gripper lags a step or two behind its target, so corners are taken a little wide."""
+ROUTE_TURN_M = 0.006
+"""Gripper speed (m per step) at a corner of the way around: at full speed (1.7 cm) it overshoots
+a corner by about 3 cm before it turns."""
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -91,13 +83,12 @@ def velocity_action(velocity_m: np.ndarray) -> np.ndarray:
     return _bounded(np.asarray(velocity_m, dtype=float) / STEP_M_PER_UNIT)
 
 
-def goto_action(target_xy: np.ndarray, eef_xy: np.ndarray, gain: float = 1.5) -> np.ndarray:
-    """(dx, dy) action steering the OSC target toward an absolute gripper position (m).
+def goto_action(target_xy: np.ndarray, eef_xy: np.ndarray, share: float = 0.5) -> np.ndarray:
+    """(dx, dy) action covering `share` of the way to an absolute gripper position per step.
 
-    Proportional to the distance, so the gripper slows down as it arrives (the OSC then settles
-    without overshoot); full speed from `OSC_DELTA_M / gain` away.
+    The gripper slows down as it arrives (the OSC then settles without overshoot).
     """
-    return _bounded(gain * (np.asarray(target_xy, dtype=float) - eef_xy) / OSC_DELTA_M)
+    return velocity_action(share * (np.asarray(target_xy, dtype=float) - eef_xy))
 
 
 def block_yaw(quat_wxyz: np.ndarray) -> float:
@@ -125,6 +116,104 @@ def _carrot(path: list[np.ndarray], point: np.ndarray, lookahead_m: float) -> tu
     return path[-1].copy(), remaining
 
 
+# -- getting around the block and the obstacle ---------------------------------------------------
+
+
+Box = tuple[np.ndarray, np.ndarray]
+"""(centre xy, half-sizes xy) of an axis-aligned rectangle the gripper site must stay out of."""
+
+
+def gripper_keepout(block_xy: np.ndarray, yaw: float, clearance_m: float = ROUTE_CLEARANCE_M) -> list[Box]:
+    """Where the gripper site must not go: the (turned) block's and the obstacle's footprints
+    grown by the fingers' footprint and `clearance_m`."""
+    block_half = geo.BLOCK_HALF_SIZE[:2] * (abs(np.cos(yaw)) + abs(np.sin(yaw)))
+    grow = GRIPPER_HALF_XY + clearance_m
+    return [
+        (np.asarray(block_xy, dtype=float), block_half + grow),
+        (_OBSTACLE_XY.copy(), geo.OBSTACLE_HALF_SIZE[:2] + grow),
+    ]
+
+
+def _inside(point: np.ndarray, box: Box) -> bool:
+    return bool(np.all(np.abs(point - box[0]) < box[1] - 1e-9))
+
+
+def _crosses(p: np.ndarray, q: np.ndarray, box: Box) -> bool:
+    """Whether the segment p-q passes through the box's interior (running along an edge does not)."""
+    t0, t1 = 0.0, 1.0
+    d = q - p
+    for k in range(2):
+        lo, hi = box[0][k] - box[1][k], box[0][k] + box[1][k]
+        if abs(d[k]) < 1e-12:
+            if not lo + 1e-9 < p[k] < hi - 1e-9:
+                return False
+            continue
+        ta, tb = sorted(((lo - p[k]) / d[k], (hi - p[k]) / d[k]))
+        t0, t1 = max(t0, ta), min(t1, tb)
+        if t1 - t0 <= 1e-9:
+            return False
+    return True
+
+
+def _travel_steps(p: np.ndarray, q: np.ndarray) -> float:
+    """Control steps a full-speed move from p to q takes (x and y move at once)."""
+    return float(np.max(np.abs(q - p) / STEP_M_PER_UNIT))
+
+
+def route_around(start: np.ndarray, goal: np.ndarray, boxes: list[Box]) -> list[np.ndarray]:
+    """The quickest gripper path from `start` to `goal` outside `boxes`: its waypoints after
+    `start`, ending with `goal` (shortest path over the boxes' corners, counted in steps).
+
+    A start inside a box first leaves it the shortest way; a goal that cannot be reached
+    without crossing a box is returned alone.
+    """
+    route: list[np.ndarray] = []
+    for box in boxes:
+        if _inside(start, box):  # touching the block: back off first
+            rel = start - box[0]
+            k = int(np.argmin(box[1] - np.abs(rel)))
+            exit_point = start.copy()
+            exit_point[k] = box[0][k] + np.sign(rel[k] or 1.0) * (box[1][k] + 0.001)
+            route.append(exit_point)
+            start = exit_point
+    nodes = [start, np.asarray(goal, dtype=float)]
+    for center, half in boxes:
+        for sx in (-1.0, 1.0):
+            for sy in (-1.0, 1.0):
+                corner = center + np.array([sx, sy]) * (half + 0.001)
+                if not any(_inside(corner, box) for box in boxes):
+                    nodes.append(corner)
+    # Dijkstra; a small cost per waypoint prefers fewer turns.
+    best = {0: 0.0}
+    previous: dict[int, int] = {}
+    queue = [(0.0, 0)]
+    done: set[int] = set()
+    while queue:
+        cost, i = heapq.heappop(queue)
+        if i in done:
+            continue
+        done.add(i)
+        if i == 1:
+            break
+        for j in range(1, len(nodes)):
+            if j in done or any(_crosses(nodes[i], nodes[j], box) for box in boxes):
+                continue
+            new = cost + _travel_steps(nodes[i], nodes[j]) + 0.5
+            if new < best.get(j, np.inf):
+                best[j], previous[j] = new, i
+                heapq.heappush(queue, (new, j))
+    if 1 not in previous:
+        return [*route, nodes[1]]
+    path, i = [], 1
+    while i != 0:
+        path.append(nodes[i])
+        i = previous[i]
+    return [*route, *reversed(path)]
+
+
+# -- pushing -------------------------------------------------------------------------------------
+
+
 @dataclass
 class PushLeg:
     """Push the block on one face (`PUSH_FACES`) along a path of block-centre xy points (m)."""
@@ -146,23 +235,38 @@ class FacePusher:
 
     Call it with each observation (21,); it returns the next action in [-1, 1]. Between legs,
     and whenever the gripper is not behind the face it must push, it goes around the block
-    first. After the last leg it holds the gripper just behind the block.
+    (and the obstacle) first. After the last leg it holds the gripper just behind the block.
+    With a `goal` it re-plans (`plan_push`, passing the obstacle on `side`) from where the block
+    really is after every leg but the last, and as soon as a forward push falls too far behind
+    the sideways offset it needs to clear the obstacle.
     """
 
     legs: list[PushLeg]
-    lookahead_m: float = 0.03
+    goal: np.ndarray | None = None
+    side: float | None = None
+    lookahead_m: float = 0.02
     """Pure-pursuit carrot distance along the block's path (m)."""
-    slow_m: float = 0.04
+    slow_m: float = 0.03
     """Within this much path (m) of a leg's end the push speed ramps down."""
-    yaw_gain_m_per_rad: float = 0.03
-    """Contact offset along the face per radian of block yaw, turning the block back."""
+    sideways_slow_m: float = 0.01
+    """The same for a sideways push before the obstacle (overshooting it is harmless)."""
     contact_gain: float = 0.3
     """Per-step share of the contact's sideways offset that is corrected while pushing."""
-    standoff_m: float = 0.055
-    """Gripper site to block centre, per axis, on the way around the block (m)."""
+    behind_schedule_ratio: float = 1.5 * SIDEWAYS_PER_FORWARD
+    """A forward push re-plans when clearing the obstacle would take more sideways per forward."""
     leg: int = 0
     route: list[np.ndarray] = field(default_factory=list)
+    route_from: np.ndarray | None = None
+    route_block: np.ndarray | None = None
     hold: np.ndarray | None = None
+
+    @classmethod
+    def for_goal(cls, block_xy: np.ndarray, goal_xy: np.ndarray, side: float | None = None) -> FacePusher:
+        """A pusher bringing the block from `block_xy` to `goal_xy`, re-planning as it goes."""
+        block = np.asarray(block_xy, dtype=float)
+        goal = np.asarray(goal_xy, dtype=float)
+        side, legs = _best_plan(block, goal, side)
+        return cls(legs, goal=goal, side=side)
 
     @property
     def done(self) -> bool:
@@ -172,79 +276,83 @@ class FacePusher:
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         block = np.asarray(obs[:2], dtype=float)
         eef = np.asarray(obs[7:9], dtype=float)
-        while self.leg < len(self.legs) - 1 and self._leg_finished(self.legs[self.leg], block):
-            self.leg += 1
-            self.route = []
+        yaw = block_yaw(obs[3:7])
+        for _ in range(3):
+            if self.leg < len(self.legs) - 1 and self._leg_finished(self.legs[self.leg], block):
+                self._next_leg(block)
+            elif self._behind_schedule(block):
+                self._replan(block)
+            else:
+                break
         leg = self.legs[self.leg]
         if self.route or not self._behind(block, eef, leg.face):
-            action = self._go_around(block, eef, leg.face)
+            return self._go_around(block, yaw, eef, leg.face)
+        return self._push(block, eef, leg)
+
+    def _next_leg(self, block: np.ndarray) -> None:
+        if self.goal is not None:
+            self._replan(block)
         else:
-            action = self._push(block, eef, block_yaw(obs[3:7]), leg)
-        if obs[20] > 0.005:
-            # Just after reset the fingers are still closing and the lower (+y) fingertip
-            # catches the table if the gripper moves toward -y.
-            action = np.array([action[0], max(float(action[1]), 0.0)])
-        return action
+            self.leg += 1
+            self.route = []
+
+    def _replan(self, block: np.ndarray) -> None:
+        assert self.goal is not None
+        self.side, self.legs = _best_plan(block, self.goal, self.side, min_sideways_m=REPLAN_MIN_SIDEWAYS_M)
+        self.leg = 0
+        self.route = []
 
     def _leg_finished(self, leg: PushLeg, block: np.ndarray) -> bool:
         push = -FACE_NORMALS[leg.face]
         return bool(np.linalg.norm(block - leg.path[-1]) < leg.tol_m or (leg.path[-1] - block) @ push <= 0.003)
+
+    def _behind_schedule(self, block: np.ndarray) -> bool:
+        """Whether a forward push can no longer bring the block out to the pass line in time."""
+        if self.goal is None or self.side is None or self.legs[self.leg].face != "-x":
+            return False
+        if not block[0] < PASS_X_M[0] - 0.005:
+            return False
+        shortfall = PASS_Y_M - self.side * block[1]
+        return bool(shortfall > self.behind_schedule_ratio * (PASS_X_M[0] - block[0]) + 0.002)
 
     def _behind(self, block: np.ndarray, eef: np.ndarray, face: str) -> bool:
         """Whether the gripper is on `face`'s side of the block, near enough its centre line."""
         normal = FACE_NORMALS[face]
         rel = eef - block
         along = float(rel @ normal) - FACE_CONTACT_M[face]
-        lateral = float(rel @ _perp(normal)) - FACE_LATERAL_M[face]
-        return along > -0.006 and abs(lateral) < 0.02 + 0.5 * max(along, 0.0)
+        lateral = float(rel @ _perp(normal))
+        return along > -0.006 and abs(lateral) < 0.015 + 0.5 * max(along, 0.0)
 
-    def _go_around(self, block: np.ndarray, eef: np.ndarray, face: str) -> np.ndarray:
-        """Follow (planning it first if needed) the route to `face`: full speed through the
-        intermediate points, slowing into the last one."""
-        if not self.route:
-            self.route = self._route_around(block, eef, face)
-        while len(self.route) > 1 and np.linalg.norm(self.route[0] - eef) < 0.012:
-            self.route.pop(0)
-        if len(self.route) == 1 and np.linalg.norm(self.route[0] - eef) < 0.01:
+    def _go_around(self, block: np.ndarray, yaw: float, eef: np.ndarray, face: str) -> np.ndarray:
+        """Follow (planning it first if needed) the route to `face`: fast through the
+        intermediate points (slowing to turn), slowing into the last one."""
+        if not self.route or self.route_block is None or np.linalg.norm(block - self.route_block) > 0.005:
+            boxes = gripper_keepout(block, yaw)
+            normal = FACE_NORMALS[face]
+            approach = block + normal * (float(np.abs(normal) @ boxes[0][1]) + 0.002)
+            self.route, self.route_block = route_around(eef, approach, boxes), block.copy()
+            self.route_from = eef.copy()
+        while len(self.route) > 1:
+            assert self.route_from is not None
+            incoming = _unit(self.route[0] - self.route_from)
+            if (eef - self.route[0]) @ incoming > -0.003:
+                self.route_from = self.route.pop(0)  # (about) passed: on to the next
+            else:
+                break
+        if len(self.route) == 1 and np.linalg.norm(self.route[0] - eef) < 0.008:
             self.route = []
             return self._approach(block, eef, face)
-        if len(self.route) > 1:  # pass through at full speed
-            return _bounded(_unit(self.route[0] - eef) * 1.0e3)
-        return goto_action(self.route[0], eef, gain=2.0)
+        if len(self.route) > 1:  # pass through, slow enough to turn there
+            gap = float(np.linalg.norm(self.route[0] - eef))
+            return velocity_action(_unit(self.route[0] - eef) * min(STEP_M_PER_UNIT, ROUTE_TURN_M + 0.8 * gap))
+        return goto_action(self.route[0], eef, share=0.8)
 
     def _approach(self, block: np.ndarray, eef: np.ndarray, face: str) -> np.ndarray:
         """Close in on the contact point of `face` (the route around has just ended)."""
         normal = FACE_NORMALS[face]
-        return goto_action(block + normal * FACE_CONTACT_M[face], eef, gain=1.0)
+        return goto_action(block + normal * FACE_CONTACT_M[face], eef)
 
-    def _route_around(self, block: np.ndarray, eef: np.ndarray, face: str) -> list[np.ndarray]:
-        """Gripper waypoints from where it is to just outside `face`, clear of the block's corners."""
-        d = self.standoff_m
-        target = FACE_NORMALS[face]
-        rel = eef - block
-        here = max(FACE_NORMALS, key=lambda k: float(FACE_NORMALS[k] @ rel))
-        here_n = FACE_NORMALS[here]
-        route: list[np.ndarray] = []
-        if float(here_n @ target) < -0.5:  # the opposite face: round the -x side (or the +y side)
-            via = np.array([-1.0, 0.0]) if abs(target[0]) < 0.5 else np.array([0.0, 1.0])
-            if float(rel @ here_n) < d - 0.01:
-                route.append(block + here_n * (d - 0.01) + _perp(here_n) * float(rel @ _perp(here_n)))
-            route.append(block + (here_n + via) * d)
-            route.append(block + (via + target) * d)
-        elif here != face:  # an adjacent face: back off if touching, then round the corner closely
-            here_contact = FACE_CONTACT_M.get(here, FACE_CONTACT_M["-x"])
-            if float(rel @ here_n) < here_contact + 0.008:
-                route.append(eef + here_n * 0.02)
-            x_face, y_face = (here, face) if abs(here_n[0]) > 0.5 else (face, here)
-            route.append(
-                block
-                + FACE_NORMALS[x_face] * (FACE_CONTACT_M.get(x_face, FACE_CONTACT_M["-x"]) + 0.015)
-                + FACE_NORMALS[y_face] * (FACE_CONTACT_M[y_face] + 0.009)
-            )
-        route.append(block + target * (FACE_CONTACT_M[face] + 0.012) + _perp(target) * FACE_LATERAL_M[face])
-        return route
-
-    def _push(self, block: np.ndarray, eef: np.ndarray, yaw: float, leg: PushLeg) -> np.ndarray:
+    def _push(self, block: np.ndarray, eef: np.ndarray, leg: PushLeg) -> np.ndarray:
         """Push on the leg's face toward a carrot on its path; hold once the goal is reached."""
         normal = FACE_NORMALS[leg.face]
         push, tangent = -normal, _perp(normal)
@@ -263,21 +371,33 @@ class FacePusher:
         if float(direction @ push) < np.cos(max_angle):  # keep inside the face's friction cone
             side = float(np.sign(direction @ tangent)) or 1.0
             direction = push * np.cos(max_angle) + tangent * side * np.sin(max_angle)
-        speed = STEP_M_PER_UNIT * float(np.clip(min(remaining, ahead) / self.slow_m, 0.15, 1.0))
-        # Where the fingers should touch: the face centre, moved against the block's yaw (an
-        # offset +c along `tangent` turns the block by +yaw).
-        yaw_gain = self.yaw_gain_m_per_rad if leg.face == "-x" else 0.0  # sideways pushes are short
-        offset = FACE_LATERAL_M[leg.face] - yaw_gain * yaw
-        want = block + normal * FACE_CONTACT_M[leg.face] + tangent * float(np.clip(offset, -0.012, 0.012))
+        slow_m = self.slow_m if last or leg.face == "-x" else self.sideways_slow_m
+        speed = STEP_M_PER_UNIT * float(np.clip(min(remaining, ahead) / slow_m, 0.15, 1.0))
+        # The fingers touch the face centre: off centre, a turned block's leading corner can slip
+        # into the 1.3 cm gap between the two fingers, which then turn it further.
+        want = block + normal * FACE_CONTACT_M[leg.face]
         gap = float((eef - want) @ normal)
         if gap > 0.012:  # not touching yet: line up with the contact point on the way in
-            return goto_action(want + normal * max(gap - 0.03, 0.0), eef)
+            return goto_action(want + normal * max(gap - 0.03, 0.0), eef, share=0.8)
         # In contact the block moves with the fingers (friction): steer by the push direction,
         # gently re-centre the fingers on the face and keep them pressed to it.
         error = want - eef
-        gain = self.contact_gain if leg.face == "-x" else 0.5
-        correction = gain * tangent * float(error @ tangent) + 0.5 * normal * float(error @ normal)
-        return velocity_action(speed * direction + correction)
+        correction = tangent * self.contact_gain * float(error @ tangent)
+        return velocity_action(speed * direction + correction + 0.5 * normal * float(error @ normal))
+
+
+# -- planning ------------------------------------------------------------------------------------
+
+EASY_SIDEWAYS_PER_FORWARD = 0.12
+"""Sideways per forward of the planned path where a sideways push takes the rest."""
+FORWARD_M_PER_STEP = 0.014
+SIDEWAYS_M_PER_STEP = 0.012
+FACE_CHANGE_STEPS = 8.0
+MIN_SIDEWAYS_M = 0.003
+"""A sideways shortfall below this is left to the forward push's steering (a sideways leg costs
+two trips around the block, some 15 steps)."""
+REPLAN_MIN_SIDEWAYS_M = 0.006
+"""The same when re-planning a plan already under way (which then keeps to its first choices)."""
 
 
 def _length(path: list[np.ndarray]) -> float:
@@ -285,53 +405,102 @@ def _length(path: list[np.ndarray]) -> float:
     return float(np.sum(np.linalg.norm(np.diff(np.asarray(path), axis=0), axis=1)))
 
 
-def _plan_side(block: np.ndarray, goal: np.ndarray, side: float) -> tuple[list[PushLeg], float]:
-    """Legs passing the obstacle on `side` (+1: +y, -1: -y), and a rough step count for them."""
-    ox = float(geo.push_obstacle_center()[0])
-    reach_x = float(geo.OBSTACLE_HALF_SIZE[0] + geo.BLOCK_HALF_SIZE[0]) + OBSTACLE_MARGIN_M
-    before = np.array([ox - reach_x, side * PASS_Y_M])
-    after = np.array([ox + reach_x, side * PASS_Y_M])
-    legs: list[PushLeg] = []
-    steps = 5.0  # reaching the block
-    start = block
-    # Sideways first if a forward push cannot bring the block out to the pass line in time.
-    shortfall = side * (before[1] - block[1]) - SIDEWAYS_PER_FORWARD[side] * (before[0] - block[0])
-    if shortfall > 0.0:
-        start = np.array([block[0], block[1] + side * (shortfall + 0.008)])
-        legs.append(PushLeg("-y" if side > 0 else "+y", [block, start], tol_m=0.006))
-        steps += 20.0 + (shortfall + 0.008) / 0.01
-    if side * goal[1] >= PASS_Y_M:  # the goal is beyond the pass line: straight on
-        path = [start, before, goal]
-    else:
-        back = -side  # the way back toward (or across) y = 0
-        room = max(goal[0] - after[0], 0.0) * SIDEWAYS_PER_FORWARD[back]
-        if abs(goal[1] - after[1]) <= room:
-            path = [start, before, after, goal]
-        else:  # finish with a sideways push from the pass side at the goal's x
-            corner = np.array([max(goal[0], after[0]), after[1] + back * room])
-            path = [start, before, after, corner] if corner[0] - after[0] > 0.01 else [start, before, corner]
-            face = "+y" if side > 0 else "-y"
-            legs.append(PushLeg("-x", path, tol_m=0.008))
-            legs.append(PushLeg(face, [corner, goal]))
-            return legs, steps + _length(path) / 0.013 + 10.0 + float(np.linalg.norm(goal - corner)) / 0.01
-    legs.append(PushLeg("-x", path))
-    return legs, steps + _length(path) / 0.013
+def _upper_hull(points: list[np.ndarray]) -> list[np.ndarray]:
+    """The upper convex hull of points sorted by x (first and last kept)."""
+    hull: list[np.ndarray] = []
+    for p in points:
+        while len(hull) >= 2:
+            a, b = hull[-2], hull[-1]
+            if (b[0] - a[0]) * (p[1] - a[1]) - (b[1] - a[1]) * (p[0] - a[0]) >= 0.0:  # b on or below a-p
+                hull.pop()
+            else:
+                break
+        hull.append(p)
+    return hull
+
+
+def _lowest_start(block: np.ndarray, targets: list[np.ndarray], ratio: float) -> float:
+    """The least y (>= the block's) to push forward from so as to pass above every target point
+    moving sideways by at most `ratio` per forward."""
+    return max([float(block[1])] + [float(q[1] - ratio * (q[0] - block[0])) for q in targets])
+
+
+def _reach_at(start: np.ndarray, gates: list[np.ndarray], x: float, ratio: float) -> tuple[float, float]:
+    """The lowest and highest y a forward push from `start` can reach at `x`, passing above the
+    gates and moving sideways by at most `ratio` per forward."""
+    low = max([float(start[1] - ratio * (x - start[0]))] + [float(q[1] - ratio * (x - q[0])) for q in gates])
+    return low, float(start[1] + ratio * (x - start[0]))
+
+
+def _plan_side(
+    block: np.ndarray, goal: np.ndarray, side: float, min_sideways_m: float = MIN_SIDEWAYS_M
+) -> tuple[list[PushLeg], float]:
+    """Legs passing the obstacle on `side` (+1: +y, -1: -y), and a rough step count for them.
+
+    Worked in coordinates mirrored so that the pass side is +y: the forward push (on the -x
+    face) may move the block sideways by `SIDEWAYS_PER_FORWARD` per metre and must keep it at
+    y >= `PASS_Y_M` from `PASS_X_M[0]` to `PASS_X_M[1]`; what it cannot do is left to a
+    sideways push first (outward, on the inner face) or last (at the goal's x). A sideways push
+    that is needed anyway goes far enough for the forward push to steer by no more than
+    `EASY_SIDEWAYS_PER_FORWARD` (a few more centimetres of it cost a step or two).
+    """
+    mirror = np.array([1.0, side])
+    b, g = block * mirror, goal * mirror
+    if g[0] - b[0] < 0.01:  # (re-planning) the block is already at the goal's x
+        if abs(goal[1] - block[1]) > min_sideways_m:
+            face = "-y" if goal[1] > block[1] else "+y"
+            return [PushLeg(face, [block, np.array([block[0], goal[1]])])], FACE_CHANGE_STEPS
+        return [PushLeg("-x", [block, goal])], 1.0
+    gates = [np.array([x, PASS_Y_M]) for x in PASS_X_M if x > b[0] + 0.001]
+    plans: list[tuple[list[PushLeg], float]] = []
+    for reach_goal in (True, False):  # with the first sideways push alone, or with one last as well
+        # The least sideways offset to start the forward push from, for the gates (and the goal).
+        targets = [*gates, g] if reach_goal else gates
+        start_y = _lowest_start(b, targets, SIDEWAYS_PER_FORWARD)
+        if start_y - b[1] < min_sideways_m:
+            start_y = b[1]
+        else:
+            start_y = _lowest_start(b, targets, EASY_SIDEWAYS_PER_FORWARD)
+        start = np.array([b[0], start_y])
+        # Where the forward push can end at the goal's x.
+        low, high = _reach_at(start, gates, g[0], SIDEWAYS_PER_FORWARD)
+        if low - g[1] > min_sideways_m or g[1] - high > min_sideways_m:
+            low, high = _reach_at(start, gates, g[0], EASY_SIDEWAYS_PER_FORWARD)
+        end = np.array([g[0], float(np.clip(g[1], low, high))])
+        path = _upper_hull([start, *gates, end])
+        legs: list[PushLeg] = []
+        steps = 3.0 + _length(path) / FORWARD_M_PER_STEP
+        if start_y > b[1]:
+            legs.append(PushLeg("-y" if side > 0 else "+y", [block, start * mirror], tol_m=0.004))
+            steps += 2 * FACE_CHANGE_STEPS - 3.0 + (start_y - b[1]) / SIDEWAYS_M_PER_STEP
+        last = abs(end[1] - g[1]) > min_sideways_m
+        legs.append(PushLeg("-x", [p * mirror for p in path], tol_m=0.008 if last else 0.005))
+        if last:
+            face = "-y" if goal[1] > end[1] * side else "+y"
+            legs.append(PushLeg(face, [end * mirror, goal]))
+            steps += FACE_CHANGE_STEPS + abs(end[1] - g[1]) / SIDEWAYS_M_PER_STEP
+        plans.append((legs, steps))
+    return min(plans, key=lambda plan: plan[1])
+
+
+def _best_plan(
+    block: np.ndarray, goal: np.ndarray, side: float | None, min_sideways_m: float = MIN_SIDEWAYS_M
+) -> tuple[float, list[PushLeg]]:
+    sides = (1.0, -1.0) if side is None else (float(np.sign(side)),)
+    plans = [(s, *_plan_side(block, goal, s, min_sideways_m)) for s in sides]
+    best = min(plans, key=lambda plan: plan[2])
+    return best[0], best[1]
 
 
 def plan_push(block_xy: np.ndarray, goal_xy: np.ndarray, side: float | None = None) -> list[PushLeg]:
     """Legs pushing the block from `block_xy` around the obstacle to `goal_xy` (world xy, m).
 
-    The block passes the obstacle at |y| = `PASS_Y_M` on `side` (+1 or -1; by default the side
-    with the fewer estimated steps), pushed forward on its -x face. Where a forward push cannot
-    move it sideways far enough (`SIDEWAYS_PER_FORWARD`), a sideways push on the +y or -y face
-    comes first (before the obstacle) or last (at the goal's x).
+    The block passes the obstacle at |y| >= `PASS_Y_M` on `side` (+1 or -1; by default the
+    side with the fewer estimated steps), pushed forward on its -x face. Where a forward push
+    cannot move it sideways far enough (`SIDEWAYS_PER_FORWARD`), a sideways push on the +y or
+    -y face comes first (before the obstacle) or last (at the goal's x).
     """
-    block = np.asarray(block_xy, dtype=float)
-    goal = np.asarray(goal_xy, dtype=float)
-    if side is not None:
-        return _plan_side(block, goal, float(np.sign(side)))[0]
-    plans = [_plan_side(block, goal, s) for s in (1.0, -1.0)]
-    return min(plans, key=lambda plan: plan[1])[0]
+    return _best_plan(np.asarray(block_xy, dtype=float), np.asarray(goal_xy, dtype=float), side)[1]
 
 
 def push_around_obstacle(
@@ -345,7 +514,7 @@ def push_around_obstacle(
     """
     task = env.unwrapped
     obs = task._observe()
-    pusher = FacePusher(plan_push(obs[:2].astype(float), np.asarray(goal_xy, dtype=float), side))
+    pusher = FacePusher.for_goal(obs[:2].astype(float), np.asarray(goal_xy, dtype=float), side)
     observations = [obs]
     for _ in range(max_steps if max_steps is not None else task.max_episode_steps):
         obs, _, terminated, truncated, _ = env.step(pusher(obs).astype(np.float32))
