@@ -68,7 +68,8 @@ def _cmd_train_distributed(args: argparse.Namespace) -> int:
 def cmd_eval(args: argparse.Namespace) -> int:
     from silo.evaluate_cli import run_eval
 
-    result = run_eval(Path(args.checkpoint), args.demos, args.num, keep_paths=args.paths)
+    embedding = (args.embedding, args.embedding_weights or "") if args.embedding else None
+    result = run_eval(Path(args.checkpoint), args.demos, args.num, keep_paths=args.paths, embedding=embedding)
     if args.json:
         print(json.dumps(result, indent=2))
     else:
@@ -109,6 +110,10 @@ def build_parser() -> argparse.ArgumentParser:
     eval_p.add_argument("--num", type=int, default=None, help="evaluate the first N demonstrations")
     eval_p.add_argument("--json", action="store_true", help="print JSON")
     eval_p.add_argument("--paths", action="store_true", help="include per-episode sub-goals and block paths")
+    eval_p.add_argument(
+        "--embedding", default=None, help="override the run's sub-goal embedding (state, position-predictor)"
+    )
+    eval_p.add_argument("--embedding-weights", default=None, help="position predictor folder for --embedding")
     eval_p.set_defaults(func=cmd_eval)
     return parser
 

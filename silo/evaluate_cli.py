@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -23,9 +24,19 @@ def _resolve(path: Path) -> Path:
     return path
 
 
-def run_eval(checkpoint: Path, demos: str | None, num: int | None, keep_paths: bool = False) -> dict[str, Any]:
+def run_eval(
+    checkpoint: Path,
+    demos: str | None,
+    num: int | None,
+    keep_paths: bool = False,
+    embedding: tuple[str, str] | None = None,
+) -> dict[str, Any]:
+    """Greedy held-out evaluation of a checkpoint; `embedding` = (name, weights) overrides the
+    run's sub-goal embedding (e.g. a state-trained policy checked with predicted positions)."""
     path = _resolve(checkpoint)
     cfg = read_config(path)
+    if embedding is not None:
+        cfg = dataclasses.replace(cfg, embedding=embedding[0], embedding_weights=embedding[1])
     torch.set_num_threads(cfg.torch_threads)
     demo_list = load_demos(demos or cfg.eval_demos)
     if num is not None:
