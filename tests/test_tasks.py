@@ -3,7 +3,7 @@
 Obstacle push and Pick-and-place (paper App. A.1-A.2) are built through `gymnasium.make`. The
 scripted controllers of `silo.testing.scripted` show that the learner's tasks can be done: the
 push goes around the obstacle to a goal, and the pick-and-place reaches a target inside the
-Sawyer's reach but not a demonstration's lateral milestone outside it. About 15 s on 2 cores.
+Sawyer's reach but not a demonstration's lateral milestone outside it. About 10 s on 2 cores.
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from gymnasium.utils.env_checker import check_env
 import silo.envs  # noqa: F401  (registers the tasks)
 from silo.envs import geometry as geo
 from silo.envs.tasks import ObstaclePushEnv, PickAndPlaceEnv
-from silo.testing.scripted import block_yaw, pick_and_place_script, push_around_obstacle
+from silo.testing.scripted import block_yaw, pick_and_place_script, plan_push, push_around_obstacle
 
 PUSH_ID = "silo/ObstaclePush-v2"
 PICK_ID = "silo/PickAndPlace-v2"
@@ -194,12 +194,22 @@ def _overlaps_obstacle(block_xy: np.ndarray, yaw: float, center: np.ndarray, hal
     return True
 
 
-@pytest.mark.parametrize("goal", [(0.27, 0.08), (0.26, 0.0)], ids=["beside", "behind-obstacle"])
-def test_scripted_pusher_goes_around_the_obstacle_to_the_goal(push_env: Any, goal: tuple[float, float]) -> None:
+# From seed 0's start, (-0.002, +0.016), each goal takes different pushes (the faces pushed, in
+# order): "beside" one forward push past the obstacle's +y side; "behind-obstacle" that, then a
+# sideways push back behind the obstacle; "sideways-first" a sideways push toward -y first, then a
+# forward push past the -y side (which the pre-v1 gripper, rolled ~16 degrees, could hardly do).
+@pytest.mark.parametrize(
+    ("goal", "faces"),
+    [((0.27, 0.08), ["-x"]), ((0.26, 0.0), ["-x", "+y"]), ((0.25, -0.07), ["+y", "-x"])],
+    ids=["beside", "behind-obstacle", "sideways-first"],
+)
+def test_scripted_pusher_goes_around_the_obstacle_to_the_goal(
+    push_env: Any, goal: tuple[float, float], faces: list[str]
+) -> None:
     task = push_env.unwrapped
     center, half = task.obstacle_box()
     obs, _ = push_env.reset(seed=0)
-    assert obs[1] > 0.01  # a start the pusher is known to handle (see silo.testing.scripted)
+    assert [leg.face for leg in plan_push(obs[:2], np.array(goal))] == faces  # the case it is meant to be
     observations = push_around_obstacle(push_env, np.array(goal))
     assert len(observations) == task.max_episode_steps + 1
     blocks = np.stack(observations)[:, :7].astype(float)

@@ -1,4 +1,37 @@
-"""PLACEHOLDER"""
+"""Scripted Sawyer controllers that show the tasks are solvable (used by tests and benchmarks).
+
+Obstacle push (`silo/ObstaclePush-v2`): `push_around_obstacle` pushes the block around the
+obstacle to a goal inside one 50-step episode. The closed gripper is a pusher 4.4 cm wide across
+y and 1 cm thick across x (two finger pads with a 1.3 cm gap between them), held pointing
+straight down, so the block is pushed on one *face* at a time (`FacePusher`): on its -x face to
+carry it forward, steering it sideways by friction (the block follows the fingers' sideways
+motion only inside a narrow friction cone, `SIDEWAYS_PER_FORWARD`), and on its +y or -y face
+for pure sideways pushes. While it pushes, the gripper is kept at the face centre and slows
+down near the end of each leg; between faces it takes the quickest way around the block and
+the obstacle (5 cm tall: the fingers cannot pass over it), over the corners of their
+footprints grown by the fingers' (`route_around`). `plan_push` picks the legs: the block passes
+the obstacle on one side with its footprint at least `OBSTACLE_MARGIN_M` outside the
+obstacle's; where a forward push cannot steer it out to that line in time, a sideways push
+comes first, and where the goal is behind the obstacle, one comes last. The pusher re-plans from
+where the block really is after each leg, and as soon as a forward push falls behind.
+
+How far this gets in 50 steps (measured on 100 episodes not used while tuning it: seeds
+300-399, goals uniform in x [0.22, 0.30] and y [-0.10, 0.10]): the block ends within 2 cm of
+the goal without touching the obstacle in 95 of them (390 of 400 with the three sets it was
+tuned on), first coming within 2 cm at step 37 (median; 17-50). Both sides work alike (the
+gripper moves 1.7 cm per step along x or y). Nearly every start needs the sideways push first
+(those less than ~1.6 cm from y = 0), and a goal less than 2.2-4.2 cm from y = 0 (the nearer
+the obstacle in x, the more) needs the last one as well; 22 of the 25 episodes planned with
+both made it, and 73 of the 75 others. Of the 5 failures, 3 ran out of steps (the block
+2.6-3.7 cm from the goal; two of them had both sideways pushes) and in 2 the block, turned by
+17-36 degrees, grazed the obstacle's corner. The most the block turned in a successful episode
+was 5 degrees in the median one (14 at the 90th percentile, 32 at worst).
+
+Pick-and-place: `pick_and_place_script` grasps the block at the table centre, lifts it, carries
+it to a target and holds it there.
+
+All positions are world metres; actions follow the task envs (5 cm of OSC target per unit).
+"""
 
 from __future__ import annotations
 
@@ -14,30 +47,35 @@ OSC_DELTA_M = 0.05
 """A unit action moves the OSC position target by 5 cm (as in `silo.envs.tasks`)."""
 STEP_M_PER_UNIT = 0.017
 """Steady gripper speed per unit action at the push height: 1.6-1.7 cm per 20 Hz control step
-along x or y alike (half of it in the first step from rest), with under 0.05 cm of drift across."""
+along +-x and +-y alike, at each of 9 places tried from x = -0.07 to 0.22 (about half of it in
+the first step from rest), drifting under 0.05 cm per step across the commanded direction."""
 GRIPPER_HALF_XY = np.array([0.005, 0.022])
 """Half-extents (m) of the closed fingers' footprint about the gripper site: 1 cm thick across x,
-4.4 cm across y, symmetric (from the finger geoms; the fingers close within 4 steps of a reset,
-and their tips stay 1.1 cm above the table whichever way the gripper moves)."""
+4.4 cm across y, symmetric about the site (from the finger geoms: two pads 0.7-2.2 cm either
+side of it, so with a 1.3 cm gap between them). The fingers are closed 5 steps after a reset;
+their tips are 1.1 cm above the table and touch it in none of the 8 directions of full-speed
+motion tried from the start pose (the push height held to 1.5 mm)."""
 OBSTACLE_MARGIN_M = 0.007
-"""The planned path keeps the (unturned) block's footprint this far outside the obstacle's; the
-block yaws by up to ~10 degrees while pushed, which widens its footprint by up to 0.4 cm."""
+"""The planned path keeps the (unturned) block's footprint this far outside the obstacle's; a
+block turned by 10 degrees while pushed reaches 0.3 cm further out."""
 PASS_Y_M = float(geo.OBSTACLE_HALF_SIZE[1] + geo.BLOCK_HALF_SIZE[1]) + OBSTACLE_MARGIN_M
 """|y| of the block centre while it passes the obstacle (0.04 touches it when unturned). The
-gripper pushing it is then 0.5 cm clear of the (5 cm tall) obstacle, which it cannot pass over."""
+fingers pushing it are then 0.5 cm clear of the obstacle, which (5 cm tall) they cannot pass over."""
 _OBSTACLE_XY = geo.push_obstacle_center()[:2]
 PASS_X_M = (
     float(_OBSTACLE_XY[0] - geo.OBSTACLE_HALF_SIZE[0] - geo.BLOCK_HALF_SIZE[0]) - OBSTACLE_MARGIN_M,
     float(_OBSTACLE_XY[0] + geo.OBSTACLE_HALF_SIZE[0] + geo.BLOCK_HALF_SIZE[0] + 2 * GRIPPER_HALF_XY[0]) + 0.003,
 )
 """Block-centre x between which it must be at |y| >= `PASS_Y_M`: from where its footprint comes
-within the margin of the obstacle's until the gripper pushing its -x face is past the obstacle."""
+within the margin of the obstacle's until the fingers pushing its -x face are 3 mm past it."""
 SIDEWAYS_PER_FORWARD = 0.25
 """How far (m) a forward push on the -x face can be relied on to move the block sideways (either
-way) per metre forward. The block follows the fingers' sideways motion only inside a narrow
-friction cone: moving at 15 degrees the fingers take it along at 9-14 degrees, at 30 degrees at
-16-21 degrees while they slide along the face, turning the block by 5-20 degrees; pushes
-planned at 0.2-0.5 achieved 0.12-0.3 over the first 11 cm."""
+way, the same) per metre forward. The block follows the fingers' sideways motion only inside a
+narrow friction cone: moving 15 degrees off the push direction the fingers take it along at
+12-14 degrees, at 30 degrees at 22-23 degrees while sliding 1.4 mm per step along the face, and
+at 40-50 degrees at no more than 24-27. `FacePusher` pushes along paths planned at 0.25, 0.3,
+0.4 and 0.5 per metre achieved 0.20-0.23, 0.23-0.28, 0.32-0.36 and 0.35-0.41 over the first
+11 cm (the last in 6 more steps, turning the block by up to 32 degrees)."""
 
 FACE_NORMALS: dict[str, np.ndarray] = {
     "-x": np.array([-1.0, 0.0]),
@@ -51,15 +89,16 @@ FACE_CONTACT_M: dict[str, float] = {
     face: float(geo.BLOCK_HALF_SIZE[0] + GRIPPER_HALF_XY[0 if face[1] == "x" else 1]) for face in FACE_NORMALS
 }
 """Gripper site to block centre, along the face normal, when the closed fingers touch the face:
-0.025 on the x faces, 0.042 on the y faces (measured 24.7-25.6 mm and 41.9-42.9 mm)."""
+0.025 on the x faces, 0.042 on the y faces (measured 24.6-24.9 mm and 41.6-41.9 mm)."""
 FACE_MAX_ANGLE_RAD: dict[str, float] = {"-x": np.deg2rad(45.0), "+y": np.deg2rad(15.0), "-y": np.deg2rad(15.0)}
-"""Largest angle between the gripper's motion and the face's push direction."""
+"""Largest angle between the gripper's motion and the face's push direction (on the -x face
+more than the friction cone, so that a block lagging behind its path is steered back hard)."""
 ROUTE_CLEARANCE_M = 0.006
 """On the way around the block (or the obstacle) the fingers stay this far from it; the OSC
 gripper lags a step or two behind its target, so corners are taken a little wide."""
 ROUTE_TURN_M = 0.006
-"""Gripper speed (m per step) at a corner of the way around: at full speed (1.7 cm) it overshoots
-a corner by about 3 cm before it turns."""
+"""Gripper speed (m per step) at a corner of the way around (at full speed it overshot a corner
+by 3.3 cm before turning)."""
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -235,7 +274,8 @@ class FacePusher:
 
     Call it with each observation (21,); it returns the next action in [-1, 1]. Between legs,
     and whenever the gripper is not behind the face it must push, it goes around the block
-    (and the obstacle) first. After the last leg it holds the gripper just behind the block.
+    (and the obstacle) first. After the last leg it holds the gripper just behind the block (or
+    where it is, where that would be next to the obstacle).
     With a `goal` it re-plans (`plan_push`, passing the obstacle on `side`) from where the block
     really is after every leg but the last, and as soon as a forward push falls too far behind
     the sideways offset it needs to clear the obstacle.
@@ -248,7 +288,7 @@ class FacePusher:
     """Pure-pursuit carrot distance along the block's path (m)."""
     slow_m: float = 0.03
     """Within this much path (m) of a leg's end the push speed ramps down."""
-    sideways_slow_m: float = 0.01
+    sideways_slow_m: float = 0.025
     """The same for a sideways push before the obstacle (overshooting it is harmless)."""
     contact_gain: float = 0.3
     """Per-step share of the contact's sideways offset that is corrected while pushing."""
@@ -285,8 +325,21 @@ class FacePusher:
             else:
                 break
         leg = self.legs[self.leg]
+        ahead = float((leg.path[-1] - block) @ -FACE_NORMALS[leg.face])
+        if self.leg == len(self.legs) - 1 and (ahead <= 0.002 or np.linalg.norm(leg.path[-1] - block) < 0.003):
+            # At (or past) the goal along the push: hold the gripper just behind the block (or
+            # where it is, if that is not behind it or next to the obstacle).
+            if self.hold is None:
+                self.hold = eef.copy()
+                behind = block + FACE_NORMALS[leg.face] * (FACE_CONTACT_M[leg.face] + 0.004)
+                if self._behind(block, eef, leg.face) and not _inside(behind, gripper_keepout(block, 0.0)[1]):
+                    self.hold = behind
+            return goto_action(self.hold, eef)
+        self.hold = None
         if self.route or not self._behind(block, eef, leg.face):
-            return self._go_around(block, yaw, eef, leg.face)
+            around = self._go_around(block, yaw, eef, leg.face)
+            if around is not None:
+                return around
         return self._push(block, eef, leg)
 
     def _next_leg(self, block: np.ndarray) -> None:
@@ -323,13 +376,17 @@ class FacePusher:
         lateral = float(rel @ _perp(normal))
         return along > -0.006 and abs(lateral) < 0.015 + 0.5 * max(along, 0.0)
 
-    def _go_around(self, block: np.ndarray, yaw: float, eef: np.ndarray, face: str) -> np.ndarray:
+    def _go_around(self, block: np.ndarray, yaw: float, eef: np.ndarray, face: str) -> np.ndarray | None:
         """Follow (planning it first if needed) the route to `face`: fast through the
-        intermediate points (slowing to turn), slowing into the last one."""
+        intermediate points (slowing to turn), slowing into the last one. None where the way
+        in to the face is next to the obstacle but the gripper is on that side already (push
+        from there); no motion where it is not."""
         if not self.route or self.route_block is None or np.linalg.norm(block - self.route_block) > 0.005:
             boxes = gripper_keepout(block, yaw)
             normal = FACE_NORMALS[face]
             approach = block + normal * (float(np.abs(normal) @ boxes[0][1]) + 0.002)
+            if _inside(approach, boxes[1]):
+                return None if float((eef - block) @ normal) > FACE_CONTACT_M[face] - 0.006 else np.zeros(2)
             self.route, self.route_block = route_around(eef, approach, boxes), block.copy()
             self.route_from = eef.copy()
         while len(self.route) > 1:
@@ -353,18 +410,11 @@ class FacePusher:
         return goto_action(block + normal * FACE_CONTACT_M[face], eef)
 
     def _push(self, block: np.ndarray, eef: np.ndarray, leg: PushLeg) -> np.ndarray:
-        """Push on the leg's face toward a carrot on its path; hold once the goal is reached."""
+        """Push on the leg's face toward a carrot on its path."""
         normal = FACE_NORMALS[leg.face]
         push, tangent = -normal, _perp(normal)
-        end = leg.path[-1]
-        ahead = float((end - block) @ push)
+        ahead = float((leg.path[-1] - block) @ push)
         last = leg is self.legs[-1]
-        if last and (ahead <= 0.002 or np.linalg.norm(end - block) < 0.003):
-            # At (or past) the goal along the push: hold the gripper just behind the block.
-            if self.hold is None:
-                self.hold = block + normal * (FACE_CONTACT_M[leg.face] + 0.004)
-            return goto_action(self.hold, eef)
-        self.hold = None
         carrot, remaining = _carrot(leg.path, block, self.lookahead_m)
         direction = _unit(carrot - block)
         max_angle = FACE_MAX_ANGLE_RAD[leg.face]
@@ -389,13 +439,17 @@ class FacePusher:
 # -- planning ------------------------------------------------------------------------------------
 
 EASY_SIDEWAYS_PER_FORWARD = 0.12
-"""Sideways per forward of the planned path where a sideways push takes the rest."""
+"""Sideways per forward of the planned path where a sideways push takes the rest: one is then
+pushed a few centimetres further (a step or two at 1.5 cm per step), which spares the forward
+push steering at the edge of its friction cone."""
 FORWARD_M_PER_STEP = 0.014
 SIDEWAYS_M_PER_STEP = 0.012
 FACE_CHANGE_STEPS = 8.0
+"""Rough step counts for comparing plans: pushes run at up to 1.6 cm per step but slow down near
+their ends, and going around the block from one face to the next took 5-10 steps."""
 MIN_SIDEWAYS_M = 0.003
-"""A sideways shortfall below this is left to the forward push's steering (a sideways leg costs
-two trips around the block, some 15 steps)."""
+"""A sideways shortfall below this is left to the forward push's steering (a sideways push before
+the obstacle costs two trips around the block, some 20 steps)."""
 REPLAN_MIN_SIDEWAYS_M = 0.006
 """The same when re-planning a plan already under way (which then keeps to its first choices)."""
 
