@@ -282,19 +282,8 @@ class ObstaclePushRealEnv(_SawyerTask):
         obs = self._observe()
         return obs, self._info(obs)
 
-    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        action = np.asarray(action, dtype=float)
-        if action.shape != self.action_space.shape:
-            raise ValueError(f"{self.task_id}: action shape {action.shape}, expected {self.action_space.shape}")
-        if not np.all(np.isfinite(action)):
-            raise ValueError(f"{self.task_id}: action has non-finite values: {action}")
-        move, grip = self._move(np.clip(action, -1.0, 1.0))
-        self.scene.step(self._controller_action(move, grip))
-        self._steps += 1
-        obs = self._observe()
-        terminated = self.out_of_bounds()
-        truncated = self._steps >= self.max_episode_steps and not terminated
-        return obs, 0.0, terminated, truncated, self._info(obs, terminated)
+    def _terminated(self, obs: np.ndarray) -> bool:
+        return self.out_of_bounds()
 
     def out_of_bounds(self) -> bool:
         """Whether the block has left the workspace or fallen off the table (ends the episode)."""

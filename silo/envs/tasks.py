@@ -157,11 +157,15 @@ class _SawyerTask(gym.Env[np.ndarray, np.ndarray]):
         self.scene.step(self._controller_action(move, grip))
         self._steps += 1
         obs = self._observe()
-        terminated = bool(obs[2] < geo.TABLE_TOP_Z - 0.05)
+        terminated = self._terminated(obs)
         truncated = self._steps >= self.max_episode_steps and not terminated
-        return obs, 0.0, terminated, truncated, self._info(obs)
+        return obs, 0.0, terminated, truncated, self._info(obs, terminated)
 
-    def _info(self, obs: np.ndarray) -> dict[str, Any]:
+    def _terminated(self, obs: np.ndarray) -> bool:
+        """Whether the episode ends early: here, when the block has fallen off the table."""
+        return bool(obs[2] < geo.TABLE_TOP_Z - 0.05)
+
+    def _info(self, obs: np.ndarray, terminated: bool = False) -> dict[str, Any]:
         return {"achieved_goal": obs[:3].astype(np.float64), "eef_pos": obs[7:10].astype(np.float64)}
 
     # -- geometry for analysis -------------------------------------------------------------
