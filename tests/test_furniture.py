@@ -27,7 +27,7 @@ from silo.envs import furniture_layout as lay
 from silo.envs import make_task
 from silo.envs.furniture import FurnitureAssemblyEnv
 
-ENV_ID = "silo/FurnitureAssembly-v1"
+ENV_ID = "silo/FurnitureAssembly-v2"
 WINDOW = 5
 
 
@@ -115,7 +115,9 @@ def test_spaces_attributes_and_registration(env: FurnitureAssemblyEnv) -> None:
     obs, info = env.reset(seed=0)
     assert obs.shape == (10,) and obs.dtype == np.float32 and env.observation_space.contains(obs)
     assert info["achieved_goal"].shape == (9,) and info["phase"] == 1 and not info["grasped"]
-    np.testing.assert_allclose(obs[7:], lay.CURSOR_START)
+    np.testing.assert_allclose(obs[7:], obs[:3])  # v2: the cursor starts at part A's centre
+    obs1, _ = FurnitureAssemblyEnv(cursor_at_part=False).reset(seed=0)  # v1's fixed start
+    np.testing.assert_allclose(obs1[7:], lay.CURSOR_START)
     np.testing.assert_allclose(np.linalg.norm(obs[3:7]), 1.0, atol=1e-6)
     made = gym.make(ENV_ID)
     assert isinstance(made.unwrapped, FurnitureAssemblyEnv)
@@ -218,6 +220,8 @@ def test_scripted_controller_assembles_both_phases(env: FurnitureAssemblyEnv, se
     np.testing.assert_allclose(info1["achieved_goal"], lay.keypoints(lay.A_TARGET_POSE), atol=1e-6)
     obs2, info2, b_pose = history[t1 + 1]  # the next one shows B
     assert info2["phase"] == 2 and not info2["phase_done"]
+    # the cursor was handed to B at the switch, so it held B from its first phase-2 step
+    assert np.linalg.norm(history[t1 + 1][0][7:] - history[t1 + 1][0][:3]) < lay.GRASP_RADIUS_M
     np.testing.assert_allclose(obs2[:7], b_pose, atol=1e-6)
     np.testing.assert_allclose(env.part_pose("part_a"), lay.A_TARGET_POSE, atol=1e-3)  # A stayed locked
     np.testing.assert_allclose(env.part_pose("part_b"), lay.b_target_pose(lay.A_TARGET_POSE), atol=1e-3)

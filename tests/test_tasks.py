@@ -20,10 +20,10 @@ from gymnasium.utils.env_checker import check_env
 import silo.envs  # noqa: F401  (registers the tasks)
 from silo.envs import geometry as geo
 from silo.envs.tasks import ObstaclePushEnv, PickAndPlaceEnv
-from silo.testing.scripted import block_yaw, pick_and_place_script, plan_push, push_around_obstacle
+from silo.testing.scripted import GRASP_CLOSE_STEPS, block_yaw, pick_and_place_script, plan_push, push_around_obstacle
 
 PUSH_ID = "silo/ObstaclePush-v2"
-PICK_ID = "silo/PickAndPlace-v2"
+PICK_ID = "silo/PickAndPlace-v3"
 
 
 @pytest.fixture(scope="module")
@@ -175,6 +175,25 @@ def test_pick_gripper_cannot_leave_the_reach_box(pick_env: Any) -> None:
             ys.append(obs[8])
         assert direction * max(ys, key=lambda y: direction * y) <= high_y + 0.005
         assert direction * ys[-1] > high_y - 0.02  # it did go out to the wall
+
+
+def test_pick_starts_with_open_fingers_around_the_block(pick_env: Any) -> None:
+    """v3: closing the gripper where the episode starts grasps the block; v2 started 6 cm above it."""
+    obs, _ = pick_env.reset(seed=0)
+    assert np.linalg.norm(obs[7:10] - obs[:3]) < 0.005 and obs[20] > 0.03  # site at the block, fingers open
+    for _ in range(GRASP_CLOSE_STEPS):
+        obs = pick_env.step(np.array([0.0, 0.0, 0.0, 1.0], dtype=np.float32))[0]
+    for _ in range(6):
+        obs = pick_env.step(np.array([0.0, 0.0, 1.0, 1.0], dtype=np.float32))[0]
+    assert obs[2] > geo.BLOCK_REST_Z + 0.04  # lifted with the gripper
+    old = gym.make("silo/PickAndPlace-v2").unwrapped
+    try:
+        obs, _ = old.reset(seed=0)
+        assert obs[9] - obs[2] == pytest.approx(0.06, abs=0.005)
+    finally:
+        old.close()
+    with pytest.raises(ValueError, match="start_above_block_m"):
+        PickAndPlaceEnv(start_above_block_m=-0.01)
 
 
 # -- solvable by a scripted Sawyer ---------------------------------------------------------

@@ -11,22 +11,32 @@ import gymnasium as gym
 
 TASK_IDS = {
     "obstacle-push": "silo/ObstaclePush-v2",
-    "pick-and-place": "silo/PickAndPlace-v2",
-    "furniture-assembly": "silo/FurnitureAssembly-v1",
+    "pick-and-place": "silo/PickAndPlace-v3",
+    "furniture-assembly": "silo/FurnitureAssembly-v2",
     "obstacle-push-real": "silo/ObstaclePushReal-v1",
 }
 
-for _name, _cls in (("silo/ObstaclePush-v2", "ObstaclePushEnv"), ("silo/PickAndPlace-v2", "PickAndPlaceEnv")):
+# Earlier versions stay registered for the results made with them (docs/results.md, "Task versions").
+_SAWYER_TASKS: tuple[tuple[str, str, dict[str, Any]], ...] = (
+    ("silo/ObstaclePush-v2", "ObstaclePushEnv", {}),
+    ("silo/PickAndPlace-v3", "PickAndPlaceEnv", {}),
+    ("silo/PickAndPlace-v2", "PickAndPlaceEnv", {"start_above_block_m": 0.06}),  # gripper 6 cm above
+)
+for _name, _cls, _kwargs in _SAWYER_TASKS:
     if _name not in gym.registry:
-        gym.register(id=_name, entry_point=f"silo.envs.tasks:{_cls}", disable_env_checker=True)
+        gym.register(id=_name, entry_point=f"silo.envs.tasks:{_cls}", disable_env_checker=True, kwargs=_kwargs)
 if "silo/ObstaclePushReal-v1" not in gym.registry:  # the real-robot push's simulated twin
     gym.register(
         id="silo/ObstaclePushReal-v1", entry_point="silo.envs.real_twin:ObstaclePushRealEnv", disable_env_checker=True
     )
-if "silo/FurnitureAssembly-v1" not in gym.registry:  # plain MuJoCo, no robosuite
-    gym.register(
-        id="silo/FurnitureAssembly-v1", entry_point="silo.envs.furniture:FurnitureAssemblyEnv", disable_env_checker=True
-    )
+for _name, _kwargs in (("silo/FurnitureAssembly-v2", {}), ("silo/FurnitureAssembly-v1", {"cursor_at_part": False})):
+    if _name not in gym.registry:  # plain MuJoCo, no robosuite
+        gym.register(
+            id=_name,
+            entry_point="silo.envs.furniture:FurnitureAssemblyEnv",
+            disable_env_checker=True,
+            kwargs=_kwargs,
+        )
 
 
 def make_task(task: str, **kwargs: Any) -> Any:

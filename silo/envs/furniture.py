@@ -19,6 +19,14 @@ there), so the observation plus the action carry it. Action (7,) in [-1, 1]: (dx
 (world-frame rotation of the cursor, and of a held part about the cursor), grip (> 0 grasps/holds
 the current part, <= 0 releases). One step is 10 physics steps of 2 ms (20 ms).
 
+Cursor start (v2): at reset the cursor is put at the current part's centre (grip > 0 on the
+first step grasps it), and when phase 1 is done it is handed to part B's centre at the switch
+(the mocap cursor has no collision geometry, so this moves nothing else). v1 started the cursor
+at `CURSOR_START`, 19 cm from part A, and left it where phase 1 ended: a random policy then
+almost never grasps a part (a part moves only while held), so HER had nothing to relabel and the
+low-level reached 8% of its sub-goals in 100K steps. `FurnitureAssemblyEnv(cursor_at_part=False)`
+is v1. `reset(options={"cursor_pos": ...})` overrides the start either way.
+
 Phases: phase p is done when the current part's keypoint embedding is within
 `SUBGOAL_THRESHOLD_M` of its goal (A: `A_TARGET_POSE`; B: A's pose composed with `B_IN_A_POSE`).
 The part is then snapped exactly onto the goal and welded in place (A to the table, B to A: a
@@ -101,7 +109,9 @@ class FurnitureAssemblyEnv(gym.Env[np.ndarray, np.ndarray]):
     """2 cm on the 9-d embedding: <= 11.5 mm of pure translation, <= 0.40 rad of pure rotation
     about the part's x or y axis, <= 0.28 rad about its z axis."""
 
-    def __init__(self) -> None:
+    def __init__(self, cursor_at_part: bool = True) -> None:
+        self.cursor_at_part = bool(cursor_at_part)
+        """Start the cursor at the current part's centre and hand it to part B at the switch (v2)."""
         self.model = mujoco.MjModel.from_xml_string(build_mjcf())
         self.data = mujoco.MjData(self.model)
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(self.obs_dim,), dtype=np.float32)
@@ -215,7 +225,6 @@ class FurnitureAssemblyEnv(gym.Env[np.ndarray, np.ndarray]):
         start_a, start_b = lay.sample_start_poses(self.np_random)
         self._set_part_pose("part_a", np.asarray(options.get("part_a_pose", start_a), dtype=float))
         self._set_part_pose("part_b", np.asarray(options.get("part_b_pose", start_b), dtype=float))
-        d.mocap_pos[self._mocap] = np.asarray(options.get("cursor_pos", lay.CURSOR_START), dtype=float)
         d.mocap_quat[self._mocap] = [1.0, 0.0, 0.0, 0.0]
         phase = int(options.get("phase", 1))
         if phase not in (1, 2):
@@ -223,6 +232,8 @@ class FurnitureAssemblyEnv(gym.Env[np.ndarray, np.ndarray]):
         if phase == 2:
             self._finish_phase()
             self._phase, self._pending_switch = 2, False
+        start = self.part_pose(self._part)[:3] if self.cursor_at_part else lay.CURSOR_START
+        d.mocap_pos[self._mocap] = np.asarray(options.get("cursor_pos", start), dtype=float)
         mujoco.mj_forward(m, d)
         return self._observe(), self._info()
 
@@ -233,9 +244,12 @@ class FurnitureAssemblyEnv(gym.Env[np.ndarray, np.ndarray]):
         if not np.all(np.isfinite(action)):
             raise ValueError(f"{self.task_id}: action has non-finite values: {action}")
         action = np.clip(action, -1.0, 1.0)
+        m, d = self.model, self.data
         if self._pending_switch:
             self._phase, self._pending_switch = 2, False
-        m, d = self.model, self.data
+            if self.cursor_at_part:  # hand the cursor to part B
+                d.mocap_pos[self._mocap] = self.part_pose("part_b")[:3]
+                mujoco.mj_forward(m, d)
         cursor = self.cursor_pos()
         if action[6] > 0 and not self._held and not self._assembled:
             if np.linalg.norm(cursor - self.part_pose(self._part)[:3]) <= lay.GRASP_RADIUS_M:

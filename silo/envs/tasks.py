@@ -26,6 +26,9 @@ OSC_DELTA_M = 0.05
 """A unit action moves the OSC position target by 5 cm."""
 OSC_DELTA_RAD = 0.5
 """A unit rotation input turns the OSC orientation target by 0.5 rad."""
+PICK_START_ABOVE_BLOCK_M = 0.0
+"""Pick-and-place start: the gripper site this high above the block's centre, fingers open.
+0 (v3): the open fingers straddle the block, so closing them grasps it; v2 started 6 cm above."""
 
 
 class _SawyerTask(gym.Env[np.ndarray, np.ndarray]):
@@ -219,11 +222,15 @@ class PickAndPlaceEnv(_SawyerTask):
 
     task_id = "pick-and-place"
 
-    def __init__(self, reach_y: float = geo.PICK_REACH_Y_DEFAULT) -> None:
+    def __init__(
+        self, reach_y: float = geo.PICK_REACH_Y_DEFAULT, start_above_block_m: float = PICK_START_ABOVE_BLOCK_M
+    ) -> None:
         if not 0.02 <= reach_y <= 0.3:
             raise ValueError(f"pick-and-place: reach_y={reach_y} m is outside [0.02, 0.3]")
+        if not 0.0 <= start_above_block_m <= 0.15:
+            raise ValueError(f"pick-and-place: start_above_block_m={start_above_block_m} m is outside [0, 0.15]")
         self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
-        start = np.array([0.0, 0.0, geo.BLOCK_REST_Z + 0.06])
+        start = np.array([0.0, 0.0, geo.BLOCK_REST_Z + start_above_block_m])
         super().__init__(obstacle=False, eef_start=start, reach=geo.pick_reach_box(reach_y))
 
     def _gripper_cmd_start(self) -> float:
