@@ -62,12 +62,18 @@ def table(runs: dict[tuple[str, str], list[dict]]) -> str:
         cells = [label]
         for task in TASKS:
             rs = runs.get((task, meta), [])
-            if rs:
-                s = [r["final"]["success_rate"] for r in rs]
-                c = [r["final"]["coverage"] for r in rs]
-                cells.append(f"{np.mean(s):.2f} ({np.mean(c):.3f}), n={len(rs)}, seeds {min(s):.2f}-{max(s):.2f}")
-            else:
-                cells.append("not run")
+            by_budget: dict[float, list[dict]] = defaultdict(list)
+            for r in rs:  # runs of different lengths are reported apart, never averaged together
+                by_budget[round(float(r["rows"][-1]["env_steps"]), -3) if r["rows"] else r["cfg"]["steps"]].append(r)
+            parts = []
+            for budget in sorted(by_budget, reverse=True):
+                group = by_budget[budget]
+                s = [r["final"]["success_rate"] for r in group]
+                c = [r["final"]["coverage"] for r in group]
+                seeds = ",".join(str(r["cfg"]["seed"]) for r in group)
+                spread = f" [{min(s):.2f}-{max(s):.2f}]" if len(group) > 1 else ""
+                parts.append(f"{np.mean(s):.2f} ({np.mean(c):.3f}) {int(budget) // 1000}K s{seeds}{spread}")
+            cells.append("; ".join(parts) if parts else "not run")
             p = PAPER.get((task, meta))
             cells.append(f"{p[0]:.2f} ({p[1]:.3f})" if p else "N/A")
         lines.append("| " + " | ".join(cells) + " |")
@@ -87,8 +93,13 @@ def curves(runs: dict[tuple[str, str], list[dict]], out: Path) -> list[str]:
             n = min(len(r["rows"]) for r in rs)
             steps = np.array([float(x["env_steps"]) for x in rs[0]["rows"][:n]])
             succ = np.array([[float(x["success_rate"]) for x in r["rows"][:n]] for r in rs])
-            ax.plot(steps, succ.mean(0), label=f"{label} ({len(rs)} seeds)")
-            ax.fill_between(steps, succ.min(0), succ.max(0), alpha=0.2)
+            (line,) = ax.plot(steps, succ.mean(0), label=f"{label} (mean of {len(rs)} seeds)")
+            if len(rs) > 1:
+                ax.fill_between(steps, succ.min(0), succ.max(0), alpha=0.2, color=line.get_color())
+            for r in rs:  # each seed in full (they may differ in length)
+                seed_steps = [float(x["env_steps"]) for x in r["rows"]]
+                seed_succ = [float(x["success_rate"]) for x in r["rows"]]
+                ax.plot(seed_steps, seed_succ, color=line.get_color(), alpha=0.35, linewidth=0.8)
         if not any_run:
             plt.close(fig)
             continue

@@ -1,7 +1,7 @@
 """Run the Table 1 experiments: a queue of `silo train` runs, `--parallel` at a time.
 
 Each job is `silo train --task T --meta M --seed S --steps N --out runs/T/M-sS --no-progress`;
-when it ends, its summary (config.json, metrics.csv, final_eval.json) is copied to
+when it ends, its summary (config.json, metrics.csv, final_eval.json, the final weights) is copied to
 `results/runs/T/M-sS/` so it can be committed while the large run folder stays out of git.
 Re-running skips jobs whose summary exists and resumes jobs whose checkpoint exists.
 
@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 SUMMARY_FILES = ("config.json", "metrics.csv", "final_eval.json")
+WEIGHTS = "weights.safetensors"
 DIST_SUMMARY_FILES = ("run.json", "learner_summary.json")
 """Also copied from distributed runs (job `task:meta:seed:steps:distN`, N actors)."""
 
@@ -114,6 +115,8 @@ def main() -> None:
                 for name in SUMMARY_FILES + DIST_SUMMARY_FILES:
                     if (out / name).is_file():
                         shutil.copy2(out / name, summary / name)
+                if (out / "checkpoint" / WEIGHTS).is_file():  # final weights (~0.6 MB), loadable by `silo eval`
+                    shutil.copy2(out / "checkpoint" / WEIGHTS, summary / WEIGHTS)
 
 
 if __name__ == "__main__":
