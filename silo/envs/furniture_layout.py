@@ -56,6 +56,7 @@ START_RADIUS_M = 0.02
 START_YAW_RAD = 0.2
 """... and its yaw uniform in [-0.2, 0.2] rad."""
 CURSOR_START = np.array([0.0, 0.0, 0.10])
+"""FurnitureAssembly-v1's cursor start (v2 starts the cursor at the current part instead)."""
 
 ATTACH_GAP_M = 0.002
 """B stands 2 mm clear of A's end face at the attach pose (snapping it there makes no contact)."""
