@@ -11,11 +11,15 @@ export PYTHONDONTWRITEBYTECODE := 1
 setup: system-deps $(STAMP)
 	$(BIN)/python scripts/gen_proto.py
 
-# System packages the tests and services need (Debian); installed only when missing.
+# System packages the tests and services need (Debian); installed only when missing:
+# redis-server (replay service tests) and docker-compose (validates docker-compose.yml; no engine).
 system-deps:
-	@command -v redis-server >/dev/null 2>&1 || { \
-	  echo "installing redis-server (apt-get)"; \
-	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq redis-server >/dev/null; }
+	@missing=""; \
+	command -v redis-server >/dev/null 2>&1 || missing="$$missing redis-server"; \
+	command -v docker-compose >/dev/null 2>&1 || missing="$$missing docker-compose"; \
+	if [ -n "$$missing" ]; then \
+	  echo "installing$$missing (apt-get)"; \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null; fi
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
