@@ -50,17 +50,19 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=40)
     parser.add_argument("--out", default="results/exploration_probe.json")
     args = parser.parse_args()
-    from silo.envs.furniture import FurnitureAssemblyEnv
-    from silo.envs.tasks import PickAndPlaceEnv
+    import gymnasium as gym
+
+    import silo.envs  # noqa: F401  (registers the tasks)
 
     cases = {
-        "PickAndPlace-v2 (gripper 6 cm above): block lifted": (PickAndPlaceEnv(start_above_block_m=0.06), True),
-        "PickAndPlace-v3 (fingers around the block): block lifted": (PickAndPlaceEnv(), True),
-        "FurnitureAssembly-v1 (cursor at 0,0,0.1): part moved": (FurnitureAssemblyEnv(cursor_at_part=False), False),
-        "FurnitureAssembly-v2 (cursor at the part): part moved": (FurnitureAssemblyEnv(), False),
+        "PickAndPlace-v2 (gripper 6 cm above): block lifted": ("silo/PickAndPlace-v2", True),
+        "PickAndPlace-v3 (fingers around the block): block lifted": ("silo/PickAndPlace-v3", True),
+        "FurnitureAssembly-v1 (cursor at 0,0,0.1): part moved": ("silo/FurnitureAssembly-v1", False),
+        "FurnitureAssembly-v2 (cursor at the part): part moved": ("silo/FurnitureAssembly-v2", False),
     }
     results: dict[str, Any] = {"episodes": args.episodes}
-    for name, (env, lift) in cases.items():
+    for name, (env_id, lift) in cases.items():
+        env = gym.make(env_id).unwrapped
         results[name] = probe(env, args.episodes, lift)
         env.close()
         print(f"{name:64s} {results[name]}", flush=True)

@@ -62,9 +62,9 @@ def table(runs: dict[tuple[str, str], list[dict]]) -> str:
         cells = [label]
         for task in TASKS:
             rs = runs.get((task, meta), [])
-            by_budget: dict[float, list[dict]] = defaultdict(list)
+            by_budget: dict[int, list[dict]] = defaultdict(list)
             for r in rs:  # runs of different lengths are reported apart, never averaged together
-                by_budget[round(float(r["rows"][-1]["env_steps"]), -3) if r["rows"] else r["cfg"]["steps"]].append(r)
+                by_budget[int(round(float(r["rows"][-1]["env_steps"]), -3))].append(r)
             parts = []
             for budget in sorted(by_budget, reverse=True):
                 group = by_budget[budget]
@@ -72,7 +72,7 @@ def table(runs: dict[tuple[str, str], list[dict]]) -> str:
                 c = [r["final"]["coverage"] for r in group]
                 seeds = ",".join(str(r["cfg"]["seed"]) for r in group)
                 spread = f" [{min(s):.2f}-{max(s):.2f}]" if len(group) > 1 else ""
-                parts.append(f"{np.mean(s):.2f} ({np.mean(c):.3f}) {int(budget) // 1000}K s{seeds}{spread}")
+                parts.append(f"{np.mean(s):.2f} ({np.mean(c):.3f}) {budget // 1000}K s{seeds}{spread}")
             cells.append("; ".join(parts) if parts else "not run")
             p = PAPER.get((task, meta))
             cells.append(f"{p[0]:.2f} ({p[1]:.3f})" if p else "N/A")
@@ -167,7 +167,7 @@ def trajectories(checkpoint: Path, demos: str, out: Path, num: int = 8) -> str:
         chosen = np.array([demo[g] for g in ep["chosen"]])
         ax.plot(chosen[:, 0], chosen[:, 1], "o", mfc="none", mec="purple", ms=11, label="chosen sub-goals")
         path = np.array(ep["block_path"])
-        ok = bool(ep["reached"]) and ep["reached"][-1] == len(demo) - 1
+        ok = ep["success"]
         ax.plot(
             path[:, 0], path[:, 1], "-", color="tab:blue" if ok else "tab:red", lw=2 if ok else 1, label="block path"
         )

@@ -15,12 +15,20 @@ import numpy as np
 from silo.demos.format import load_demos
 from silo.evaluate_cli import run_eval
 
-demos = load_demos("data/pick-and-place-test.h5")
-r = run_eval(Path("results/pick-and-place"), "data/pick-and-place-test.h5", 100, keep_paths=True)
-out = {}
-for side in ("+y", "-y"):
-    idx = [i for i, d in enumerate(demos) if (d.meta["milestone_xyz"][1] > 0) == (side == "+y")]
-    ok = [bool(r["episodes"][i]["reached"]) and r["episodes"][i]["reached"][-1] == len(demos[i]) - 1 for i in idx]
-    out[side] = {"n": len(idx), "success": float(np.mean(ok))}
-print(json.dumps(out))
-Path("results/pick-and-place/by_side.json").write_text(json.dumps(out, indent=2))
+DEMOS = "data/pick-and-place-test.h5"
+RELEASE = Path("results/pick-and-place")
+
+
+def main() -> None:
+    result = run_eval(RELEASE, DEMOS, None, keep_paths=True)
+    sides = ["+y" if d.meta["milestone_xyz"][1] > 0 else "-y" for d in load_demos(DEMOS)]
+    out = {}
+    for side in ("+y", "-y"):
+        ok = [ep["success"] for ep, s in zip(result["episodes"], sides, strict=True) if s == side]
+        out[side] = {"n": len(ok), "success": float(np.mean(ok))}
+    print(json.dumps(out))
+    (RELEASE / "by_side.json").write_text(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -70,6 +70,7 @@ def summarize(results: Sequence[RolloutResult], keep_paths: bool = False) -> dic
     }
     if keep_paths:
         out["episodes"] = [
-            {"chosen": r.chosen, "reached": r.reached, "block_path": r.low.achieved.tolist()} for r in results
+            {"chosen": r.chosen, "reached": r.reached, "success": r.success, "block_path": r.low.achieved.tolist()}
+            for r in results
         ]
     return out

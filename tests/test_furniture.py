@@ -221,7 +221,7 @@ def test_scripted_controller_assembles_both_phases(env: FurnitureAssemblyEnv, se
     obs2, info2, b_pose = history[t1 + 1]  # the next one shows B
     assert info2["phase"] == 2 and not info2["phase_done"]
     # the cursor was handed to B at the switch, so it held B from its first phase-2 step
-    assert np.linalg.norm(history[t1 + 1][0][7:] - history[t1 + 1][0][:3]) < lay.GRASP_RADIUS_M
+    assert np.linalg.norm(obs2[7:] - obs2[:3]) < lay.GRASP_RADIUS_M
     np.testing.assert_allclose(obs2[:7], b_pose, atol=1e-6)
     np.testing.assert_allclose(env.part_pose("part_a"), lay.A_TARGET_POSE, atol=1e-3)  # A stayed locked
     np.testing.assert_allclose(env.part_pose("part_b"), lay.b_target_pose(lay.A_TARGET_POSE), atol=1e-3)

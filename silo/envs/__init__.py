@@ -16,27 +16,19 @@ TASK_IDS = {
     "obstacle-push-real": "silo/ObstaclePushReal-v1",
 }
 
-# Earlier versions stay registered for the results made with them (docs/results.md, "Task versions").
-_SAWYER_TASKS: tuple[tuple[str, str, dict[str, Any]], ...] = (
-    ("silo/ObstaclePush-v2", "ObstaclePushEnv", {}),
-    ("silo/PickAndPlace-v3", "PickAndPlaceEnv", {}),
-    ("silo/PickAndPlace-v2", "PickAndPlaceEnv", {"start_above_block_m": 0.06}),  # gripper 6 cm above
+# Every registered version: (id, entry point, kwargs). Earlier versions stay registered for the
+# results made with them (docs/results.md, "Task versions").
+_REGISTRY: tuple[tuple[str, str, dict[str, Any]], ...] = (
+    ("silo/ObstaclePush-v2", "silo.envs.tasks:ObstaclePushEnv", {}),
+    ("silo/PickAndPlace-v3", "silo.envs.tasks:PickAndPlaceEnv", {}),
+    ("silo/PickAndPlace-v2", "silo.envs.tasks:PickAndPlaceEnv", {"start_above_block_m": 0.06}),
+    ("silo/ObstaclePushReal-v1", "silo.envs.real_twin:ObstaclePushRealEnv", {}),  # the real push's twin
+    ("silo/FurnitureAssembly-v2", "silo.envs.furniture:FurnitureAssemblyEnv", {}),  # plain MuJoCo
+    ("silo/FurnitureAssembly-v1", "silo.envs.furniture:FurnitureAssemblyEnv", {"cursor_at_part": False}),
 )
-for _name, _cls, _kwargs in _SAWYER_TASKS:
+for _name, _entry, _kwargs in _REGISTRY:
     if _name not in gym.registry:
-        gym.register(id=_name, entry_point=f"silo.envs.tasks:{_cls}", disable_env_checker=True, kwargs=_kwargs)
-if "silo/ObstaclePushReal-v1" not in gym.registry:  # the real-robot push's simulated twin
-    gym.register(
-        id="silo/ObstaclePushReal-v1", entry_point="silo.envs.real_twin:ObstaclePushRealEnv", disable_env_checker=True
-    )
-for _name, _kwargs in (("silo/FurnitureAssembly-v2", {}), ("silo/FurnitureAssembly-v1", {"cursor_at_part": False})):
-    if _name not in gym.registry:  # plain MuJoCo, no robosuite
-        gym.register(
-            id=_name,
-            entry_point="silo.envs.furniture:FurnitureAssemblyEnv",
-            disable_env_checker=True,
-            kwargs=_kwargs,
-        )
+        gym.register(id=_name, entry_point=_entry, disable_env_checker=True, kwargs=_kwargs)
 
 
 def make_task(task: str, **kwargs: Any) -> Any:

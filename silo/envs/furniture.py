@@ -249,7 +249,6 @@ class FurnitureAssemblyEnv(gym.Env[np.ndarray, np.ndarray]):
             self._phase, self._pending_switch = 2, False
             if self.cursor_at_part:  # hand the cursor to part B
                 d.mocap_pos[self._mocap] = self.part_pose("part_b")[:3]
-                mujoco.mj_forward(m, d)
         cursor = self.cursor_pos()
         if action[6] > 0 and not self._held and not self._assembled:
             if np.linalg.norm(cursor - self.part_pose(self._part)[:3]) <= lay.GRASP_RADIUS_M:
