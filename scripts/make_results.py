@@ -86,7 +86,12 @@ def curves(runs: dict[tuple[str, str], list[dict]], out: Path) -> list[str]:
         fig, ax = plt.subplots(figsize=(5, 3.5))
         any_run = False
         for meta, label in METAS:
-            rs = runs.get((task, meta), [])
+            longest: dict[int, dict] = {}
+            for r in runs.get((task, meta), []):  # a `-60k`-style snapshot is the same seed's run cut short
+                seed = int(r["cfg"]["seed"])
+                if seed not in longest or len(r["rows"]) > len(longest[seed]["rows"]):
+                    longest[seed] = r
+            rs = list(longest.values())
             if not rs:
                 continue
             any_run = True
