@@ -87,6 +87,51 @@ def test_double_dqn_target() -> None:
     assert float(q[0]) == pytest.approx(1.0, abs=0.05) and float(q[1]) == pytest.approx(0.0, abs=0.05)
 
 
+def test_window_q_equals_q_on_repeated_observations() -> None:
+    """`MetaQ.window` (first layer split by input block) computes what `forward` does row by row."""
+    torch.manual_seed(0)
+    meta = LearnedMeta(obs_dim=6, goal_dim=3, hidden=16)
+    meta.observe(np.random.default_rng(0).normal(2.0, 3.0, 6).astype(np.float32), np.ones((4, 3), np.float32))
+    obs, cands = torch.randn(7, 6), torch.randn(7, 4, 3)
+    with torch.no_grad():
+        ref = meta.q(obs[:, None, :].expand(7, 4, 6), cands)
+        assert torch.allclose(meta.q.window(obs, cands), ref, atol=1e-6)
+
+
+def test_double_dqn_loss_on_a_mixed_batch() -> None:
+    """Done rows, rows with an empty next window and live rows in one batch: the update's loss is
+    smooth-L1 of Q(o, chosen) against r + gamma_m * alive * Q_target(o', online Eq. 1 argmax)."""
+    torch.manual_seed(1)
+    rng = np.random.default_rng(1)
+    meta = LearnedMeta(obs_dim=6, goal_dim=3, hidden=16, gamma_m=0.9)
+    n, w = 8, 3
+    next_mask = np.ones((n, w), np.float32)
+    next_mask[5:, 1:] = 0.0
+    next_mask[7] = 0.0  # the demo ended: no next window
+    batch = {
+        "obs": rng.normal(size=(n, 6)).astype(np.float32),
+        "cands": rng.normal(size=(n, w, 3)).astype(np.float32),
+        "mask": np.ones((n, w), np.float32),
+        "choice": rng.integers(0, w, n).astype(np.float32),
+        "reward": rng.integers(0, 2, n).astype(np.float32),
+        "next_obs": rng.normal(size=(n, 6)).astype(np.float32),
+        "next_cands": rng.normal(size=(n, w, 3)).astype(np.float32) * next_mask[..., None],
+        "next_mask": next_mask,
+        "done": np.array([1, 0, 0, 1, 0, 0, 1, 0], np.float32),
+    }
+    t = {k: torch.as_tensor(v) for k, v in batch.items()}
+    rows = torch.arange(n)
+    with torch.no_grad():
+        q_win = meta.q(t["next_obs"][:, None, :].expand(n, w, 6), t["next_cands"])
+        pick = eq1_scores(q_win, t["next_mask"], 0.9).argmax(-1)
+        q_next = meta.q_target(t["next_obs"], t["next_cands"][rows, pick])
+        alive = (1 - t["done"]) * (t["next_mask"].sum(-1) > 0).float()
+        target = t["reward"] + 0.9 * alive * q_next
+        q = meta.q(t["obs"], t["cands"][rows, t["choice"].long()])
+        ref = float(torch.nn.functional.smooth_l1_loss(q, target))
+    assert meta.update(batch)["meta/q_loss"] == pytest.approx(ref, rel=1e-5)
+
+
 class ScriptedLow:
     """Moves straight toward the goal at full speed (reaches anything inside the reach box)."""
 

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from silo.agents.networks import MetaQ
+from silo.agents.networks import MetaQ, adam, polyak
 
 
 def window(positions: np.ndarray, last: int, w: int) -> tuple[np.ndarray, np.ndarray]:
@@ -79,14 +79,13 @@ class LearnedMeta(nn.Module):
         super().__init__()
         self.q = MetaQ(obs_dim, goal_dim, hidden)
         self.q_target = copy.deepcopy(self.q).requires_grad_(False)
-        self.opt = torch.optim.Adam(self.q.parameters(), lr=lr)
+        self.opt = adam(self.q.parameters(), lr)
         self.gamma_m, self.tau = gamma_m, tau
         self.epsilon = 1.0
 
     def _q_window(self, net: MetaQ, obs: torch.Tensor, cands: torch.Tensor) -> torch.Tensor:
         """Q for each candidate: obs (B, O), cands (B, w, D) -> (B, w)."""
-        b, w, _ = cands.shape
-        return net(obs[:, None, :].expand(b, w, obs.shape[-1]), cands)
+        return net.window(obs, cands)
 
     @torch.no_grad()
     def scores(self, obs: np.ndarray, cands: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -117,18 +116,21 @@ class LearnedMeta(nn.Module):
         has_next = next_mask.sum(-1) > 0
         rows = torch.arange(obs.shape[0])
         with torch.no_grad():
-            pick = eq1_scores(self._q_window(self.q, next_obs, next_cands), next_mask, self.gamma_m).argmax(-1)
-            q_next = self.q_target(next_obs, next_cands[rows, pick])
             alive = (1.0 - done) * has_next.float()
+            # Only transitions with a next pick need its value (the rest are multiplied by 0).
+            live = alive.nonzero().squeeze(-1)
+            q_next = torch.zeros_like(reward)
+            if live.numel() > 0:
+                n_obs, n_cands = next_obs[live], next_cands[live]
+                pick = eq1_scores(self._q_window(self.q, n_obs, n_cands), next_mask[live], self.gamma_m).argmax(-1)
+                q_next[live] = self.q_target(n_obs, n_cands[torch.arange(live.numel()), pick])
             target = reward + self.gamma_m * alive * q_next
         q = self.q(obs, cands[rows, choice])
         loss = nn.functional.smooth_l1_loss(q, target)
         self.opt.zero_grad(set_to_none=True)
         loss.backward()
         self.opt.step()
-        with torch.no_grad():
-            for p, tp in zip(self.q.parameters(), self.q_target.parameters(), strict=True):
-                tp.mul_(1.0 - self.tau).add_(p, alpha=self.tau)
+        polyak(self.q_target, self.q, self.tau)
         return {
             "meta/q_loss": float(loss.detach()),
             "meta/q_mean": float(q.detach().mean()),

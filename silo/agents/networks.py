@@ -8,11 +8,29 @@ that receives weights computes exactly what the learner does.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 
 import torch
 from torch import nn
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
+
+
+def adam(params: Iterable[nn.Parameter], lr: float) -> torch.optim.Adam:
+    """Adam with the fused kernel: one pass over all parameters per step instead of one set of
+    element-wise ops per tensor (the same update up to float rounding; about 3x faster for these
+    small networks on the CPU, `bench/learner_speed.py`)."""
+    return torch.optim.Adam(params, lr=lr, fused=True)
+
+
+@torch.no_grad()
+def polyak(target: nn.Module, source: nn.Module, tau: float) -> None:
+    """target <- (1 - tau) * target + tau * source, over parameters (buffers are not touched)."""
+    tp: list[torch.Tensor] = list(target.parameters())
+    sp: list[torch.Tensor] = list(source.parameters())
+    if len(tp) != len(sp):
+        raise ValueError(f"polyak: {len(tp)} target parameters but {len(sp)} source parameters")
+    torch._foreach_lerp_(tp, sp, tau)
 
 
 def mlp(in_dim: int, out_dim: int, hidden: int) -> nn.Sequential:
@@ -151,3 +169,19 @@ class MetaQ(nn.Module):
 
     def forward(self, obs: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
         return self.net(self.inputs(obs, goal)).squeeze(-1)
+
+    def window(self, obs: torch.Tensor, cands: torch.Tensor) -> torch.Tensor:
+        """Q for each of a window's candidates: obs (B, O), cands (B, w, D) -> (B, w).
+
+        Equals `forward` on obs repeated w times, but the first layer is split by input block
+        (it is linear), so the observation's part is normalised and multiplied once per row
+        instead of once per candidate.
+        """
+        inp, first = self.inputs, self.net[0]
+        assert isinstance(first, nn.Linear)
+        o_dim, r = obs.shape[-1], inp.rel_dim
+        w_obs, w_rest = first.weight[:, :o_dim], first.weight[:, o_dim:]
+        per_row = nn.functional.linear(inp.obs_norm(obs), w_obs, first.bias)  # (B, H)
+        rest = torch.cat([inp.goal_norm(cands), inp.rel_norm(cands[..., :r] - obs[:, None, :r])], dim=-1)
+        hidden = per_row[:, None, :] + nn.functional.linear(rest, w_rest)  # (B, w, H)
+        return self.net[1:](hidden).squeeze(-1)

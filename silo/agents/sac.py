@@ -16,7 +16,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from silo.agents.networks import Actor, TwinCritic
+from silo.agents.networks import Actor, TwinCritic, adam, polyak
 from silo.replay import LowBatch, LowEpisode
 
 
@@ -43,9 +43,9 @@ class GoalSAC(nn.Module):
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         self.log_alpha = nn.Parameter(torch.zeros(()))
         self.target_entropy = -float(cfg.act_dim)
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=cfg.lr)
-        self.q_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.lr)
-        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=cfg.lr)
+        self.actor_opt = adam(self.actor.parameters(), cfg.lr)
+        self.q_opt = adam(self.critic.parameters(), cfg.lr)
+        self.alpha_opt = adam([self.log_alpha], cfg.lr)
         self.value_min = -1.0 / (1.0 - cfg.gamma) * max(cfg.reward_scale, 1e-8)
 
     def observe(self, ep: LowEpisode) -> None:
@@ -94,9 +94,7 @@ class GoalSAC(nn.Module):
         alpha_loss.backward()
         self.alpha_opt.step()
 
-        with torch.no_grad():
-            for p, tp in zip(self.critic.parameters(), self.critic_target.parameters(), strict=True):
-                tp.mul_(1.0 - self.cfg.tau).add_(p, alpha=self.cfg.tau)
+        polyak(self.critic_target, self.critic, self.cfg.tau)
         return {
             "low/q_loss": float(q_loss.detach()),
             "low/actor_loss": float(actor_loss.detach()),
