@@ -4,7 +4,10 @@ real = sample from the episode replay with HER relabeling + one SAC step + one m
 step (what `SiloAgent.update` does per gradient step); bare = one SAC step on a pre-made
 random batch of the same shapes (no sampling, no HER, no meta). Both run in this process,
 interleaved over several rounds, one torch thread; the figure that matters is the ratio
-real / bare (target >= 0.8). Writes bench/results/learner_speed.json.
+real / bare (target >= 0.8). Also measured, to show where the rest goes: the SAC step on sampled
+batches (sampling + HER cost) and a bare SAC step plus a bare meta double-DQN step on pre-made
+batches (the meta's own cost; the paper updates both networks 50 times per rollout).
+Writes bench/results/learner_speed.json.
 
     python bench/learner_speed.py [--updates 300] [--rounds 3]
 """
@@ -76,19 +79,28 @@ def main() -> None:
         bare_batch.next_obs,
         (bare_batch.dones > 1).astype(np.float32),
     )
-    real_rates, bare_rates, sac_only_rates = [], [], []
+    meta_batch = agent.meta_replay.sample(256, rng)
+
+    def bare_both() -> None:
+        agent.low.update(bare_batch)
+        agent.learned_meta.update(meta_batch)
+
+    real_rates, bare_rates, sac_only_rates, both_rates = [], [], [], []
     rate(lambda: agent.update(1), 20)  # warm up
     for _ in range(args.rounds):
         real_rates.append(rate(lambda: agent.update(1), args.updates))
         bare_rates.append(rate(lambda: agent.low.update(bare_batch), args.updates))
         sac_only_rates.append(rate(lambda: agent.low.update(agent.low_replay.sample(256, 0.8, rng)), args.updates))
-    real, bare, sac_sampled = (statistics.median(x) for x in (real_rates, bare_rates, sac_only_rates))
+        both_rates.append(rate(bare_both, args.updates))
+    real, bare, sac_sampled, both = (statistics.median(x) for x in (real_rates, bare_rates, sac_only_rates, both_rates))
     result = {
         "real_updates_per_s": round(real, 1),
         "bare_sac_updates_per_s": round(bare, 1),
         "sampled_sac_updates_per_s": round(sac_sampled, 1),
         "ratio_real_over_bare": round(real / bare, 3),
         "ratio_sampled_sac_over_bare": round(sac_sampled / bare, 3),
+        "bare_sac_plus_meta_updates_per_s": round(both, 1),
+        "ratio_real_over_bare_sac_plus_meta": round(real / both, 3),
         "target_ratio": 0.8,
         "batch_size": 256,
         "hidden": 128,

@@ -35,7 +35,11 @@ def polyak(target: nn.Module, source: nn.Module, tau: float) -> None:
 
 def mlp(in_dim: int, out_dim: int, hidden: int) -> nn.Sequential:
     return nn.Sequential(
-        nn.Linear(in_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU(), nn.Linear(hidden, out_dim)
+        nn.Linear(in_dim, hidden),
+        nn.ReLU(inplace=True),
+        nn.Linear(hidden, hidden),
+        nn.ReLU(inplace=True),
+        nn.Linear(hidden, out_dim),
     )
 
 
@@ -148,9 +152,9 @@ class TwinCritic(nn.Module):
         self.inputs = GoalInput(obs_dim, goal_dim)
         self.net = nn.Sequential(
             EnsembleLinear(2, self.inputs.out_dim + act_dim, hidden),
-            nn.ReLU(),
+            nn.ReLU(inplace=True),
             EnsembleLinear(2, hidden, hidden),
-            nn.ReLU(),
+            nn.ReLU(inplace=True),
             EnsembleLinear(2, hidden, 1),
         )
 
@@ -183,5 +187,8 @@ class MetaQ(nn.Module):
         w_obs, w_rest = first.weight[:, :o_dim], first.weight[:, o_dim:]
         per_row = nn.functional.linear(inp.obs_norm(obs), w_obs, first.bias)  # (B, H)
         rest = torch.cat([inp.goal_norm(cands), inp.rel_norm(cands[..., :r] - obs[:, None, :r])], dim=-1)
-        hidden = per_row[:, None, :] + nn.functional.linear(rest, w_rest)  # (B, w, H)
-        return self.net[1:](hidden).squeeze(-1)
+        hidden = nn.functional.linear(rest, w_rest).add_(per_row[:, None, :]).relu_()  # (B, w, H)
+        second, last = self.net[2], self.net[4]
+        assert isinstance(second, nn.Linear) and isinstance(last, nn.Linear)
+        hidden = nn.functional.linear(hidden, second.weight, second.bias).relu_()
+        return nn.functional.linear(hidden, last.weight, last.bias).squeeze(-1)
