@@ -355,7 +355,7 @@ def ray_local() -> Iterator[None]:
 
 
 @pytest.mark.slow
-@pytest.mark.timeout(180)
+@pytest.mark.timeout(600)
 def test_killed_actor_is_restarted_by_ray_and_continues_its_seq(
     ray_local: None, redis_proc: RedisProcess, redis_server: str, tmp_path: Path
 ) -> None:
@@ -373,12 +373,14 @@ def test_killed_actor_is_restarted_by_ray_and_continues_its_seq(
             cfg.to_dict(), 0, f"127.0.0.1:{port}", redis_server, "", -1, redis_password=redis_proc.password,
             env_factory=FAKE_ENV,
         )  # fmt: skip
-        first = ray.get(actor.info.remote(), timeout=120)
+        # A fresh Ray worker imports torch and, at the first optimiser, torch._dynamo (sympy): about
+        # 20 s on an idle 2-core machine, over 120 s when training runs share it.
+        first = ray.get(actor.info.remote(), timeout=300)
         assert first["start_seq"] == 0 and not first["reconstructed"]
         run_ref = actor.run.remote()
         wait_for("5 stored episodes", lambda: len(stored_seqs(ctl.r).get(0, [])) >= 5, 60)
         os.kill(first["pid"], signal.SIGKILL)
-        second = wait_for("the restarted actor", lambda: ray.get(actor.info.remote(), timeout=10), 120)
+        second = wait_for("the restarted actor", lambda: ray.get(actor.info.remote(), timeout=10), 300)
         assert second["pid"] != first["pid"] and second["reconstructed"]
         assert second["start_seq"] >= 5
         n_then = len(stored_seqs(ctl.r)[0])
