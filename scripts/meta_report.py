@@ -53,7 +53,7 @@ def replay_report(ckpt: Path, last: int) -> dict[str, Any]:
     tail = slice(max(0, n - last), n)
     with torch.no_grad():
         o, c, m = (torch.as_tensor(x[tail]) for x in (obs, cands, mask))
-        q = meta._q_window(meta.q, o, c)
+        q = meta.q.window(o, c)
         greedy = eq1_scores(q, m, cfg.meta_gamma).argmax(-1).numpy()
     valid = m.numpy() > 0
     w = cands.shape[1]

@@ -83,7 +83,7 @@ def test_double_dqn_target() -> None:
     }
     for _ in range(400):
         meta.update(batch)
-    q = meta._q_window(meta.q, torch.zeros(1, 6), torch.as_tensor(cands[None]))[0]
+    q = meta.q.window(torch.zeros(1, 6), torch.as_tensor(cands[None]))[0]
     assert float(q[0]) == pytest.approx(1.0, abs=0.05) and float(q[1]) == pytest.approx(0.0, abs=0.05)
 
 

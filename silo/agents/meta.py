@@ -83,13 +83,9 @@ class LearnedMeta(nn.Module):
         self.gamma_m, self.tau = gamma_m, tau
         self.epsilon = 1.0
 
-    def _q_window(self, net: MetaQ, obs: torch.Tensor, cands: torch.Tensor) -> torch.Tensor:
-        """Q for each candidate: obs (B, O), cands (B, w, D) -> (B, w)."""
-        return net.window(obs, cands)
-
     @torch.no_grad()
     def scores(self, obs: np.ndarray, cands: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        q = self._q_window(self.q, torch.as_tensor(obs[None]), torch.as_tensor(cands[None]))
+        q = self.q.window(torch.as_tensor(obs[None]), torch.as_tensor(cands[None]))
         return eq1_scores(q, torch.as_tensor(mask[None]), self.gamma_m)[0].numpy()
 
     def select(
@@ -122,7 +118,7 @@ class LearnedMeta(nn.Module):
             q_next = torch.zeros_like(reward)
             if live.numel() > 0:
                 n_obs, n_cands = next_obs[live], next_cands[live]
-                pick = eq1_scores(self._q_window(self.q, n_obs, n_cands), next_mask[live], self.gamma_m).argmax(-1)
+                pick = eq1_scores(self.q.window(n_obs, n_cands), next_mask[live], self.gamma_m).argmax(-1)
                 q_next[live] = self.q_target(n_obs, n_cands[torch.arange(live.numel()), pick])
             target = reward + self.gamma_m * alive * q_next
         q = self.q(obs, cands[rows, choice])

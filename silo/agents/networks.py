@@ -19,7 +19,7 @@ LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 def adam(params: Iterable[nn.Parameter], lr: float) -> torch.optim.Adam:
     """Adam with the fused kernel: one pass over all parameters per step instead of one set of
     element-wise ops per tensor (the same update up to float rounding; about 3x faster for these
-    small networks on the CPU, `bench/learner_speed.py`)."""
+    small networks on the CPU, `bench/adam_fused.py`)."""
     return torch.optim.Adam(params, lr=lr, fused=True)
 
 
@@ -183,10 +183,10 @@ class MetaQ(nn.Module):
         """
         inp, first = self.inputs, self.net[0]
         assert isinstance(first, nn.Linear)
-        o_dim, r = obs.shape[-1], inp.rel_dim
+        o_dim = obs.shape[-1]
         w_obs, w_rest = first.weight[:, :o_dim], first.weight[:, o_dim:]
         per_row = nn.functional.linear(inp.obs_norm(obs), w_obs, first.bias)  # (B, H)
-        rest = torch.cat([inp.goal_norm(cands), inp.rel_norm(cands[..., :r] - obs[:, None, :r])], dim=-1)
+        rest = torch.cat([inp.goal_norm(cands), inp.rel_norm(inp._rel(obs[:, None, :], cands))], dim=-1)
         hidden = nn.functional.linear(rest, w_rest).add_(per_row[:, None, :]).relu_()  # (B, w, H)
         second, last = self.net[2], self.net[4]
         assert isinstance(second, nn.Linear) and isinstance(last, nn.Linear)
