@@ -20,7 +20,7 @@ import h5py
 import numpy as np
 import pytest
 
-from silo.demos import baxter, push_script
+from silo.demos import baxter, pick_script, push_script
 from silo.demos import format as fmt
 from silo.demos.format import DEFAULT_SPLITS, DemoFileError, Demonstration, load_demos, save_demos
 from silo.demos.splits import demo_seeds, generate_split
@@ -104,6 +104,29 @@ def test_pick_demos_leave_the_reach_box_and_end_inside(pick_demos: list[Demonstr
         assert np.linalg.norm(demo.positions[-1] - target) < 0.015
         heights = demo.positions[-1, 2] - geo.TABLE_TOP_Z
         assert geo.PICK_HEIGHT_RANGE[0] - 0.01 <= heights <= geo.PICK_HEIGHT_RANGE[1] + 0.01
+        # Infeasible (> 2 cm beyond any reachable block centre) frames exist, and every window of
+        # 5 after a feasible frame holds a frame within 1 cm of the reach box (paper: skip 1-4).
+        assert np.any(np.abs(demo.positions[:, 1]) > high[1] + 0.03)
+        out = np.abs(demo.positions[:, 1]) > high[1] + pick_script.OUT_OF_REACH_MARGIN_M
+        runs = np.diff(np.flatnonzero(np.concatenate([[True], ~out, [True]]))) - 1
+        assert runs.max() <= pick_script.MAX_SKIP
+
+
+@pytest.mark.parametrize(
+    ("ys", "problem"),
+    [
+        ([0.0, 0.05, 0.09, 0.12, 0.14, 0.13, 0.115, 0.08, 0.0], None),
+        ([0.0, 0.05, 0.09, 0.12, 0.14, 0.145, 0.13, 0.115, 0.08, 0.0], "5 consecutive frames out of reach"),
+    ],
+)
+def test_pick_check_bounds_the_out_of_reach_run(ys: list[float], problem: str | None) -> None:
+    z = geo.TABLE_TOP_Z + 0.065
+    frames = np.zeros((len(ys), 7), dtype=np.float32)
+    frames[:, 1], frames[:, 2], frames[:, 3] = ys, z, 1.0
+    frames[0, 2] = geo.BLOCK_REST_Z
+    meta = {"milestone_xyz": np.array([0.0, 0.14, z]), "target_xyz": np.array([0.0, 0.0, z])}
+    got = pick_script.check(frames, meta)
+    assert got == problem if problem is None else problem in str(got)
 
 
 def test_same_seed_same_frames(push_demos: list[Demonstration], pick_demos: list[Demonstration]) -> None:

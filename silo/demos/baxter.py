@@ -33,7 +33,7 @@ __all__ = [
     "rng_from",
 ]
 
-MAX_ATTEMPTS = 4
+MAX_ATTEMPTS = 6
 """Scripted attempts per demonstration before giving up."""
 
 SeedLike = int | np.random.SeedSequence | np.random.Generator

@@ -3,9 +3,10 @@
 The block starts upright at the table centre with the open gripper above it. The Baxter lowers
 its fingers around the block, closes them (a friction grasp: the pads squeeze the block's +-y
 faces), lifts it to the first carry height, carries it in a C: out to the lateral milestone
-(|y| >= 0.15 m, outside the Sawyer's reach of |y| <= 0.10 m), then in to the target (inside the
-reach), and holds it there. Heights are the block centre's height above the table top, sampled in
-`PICK_HEIGHT_RANGE` separately for the milestone and the target.
+(|y| >= 0.135 m, outside the Sawyer's reach of |y| <= 0.10 m), then in to the target (inside the
+reach), and holds it there; at most `MAX_SKIP` consecutive frames are out of reach. Heights are
+the block centre's height above the table top, sampled in `PICK_HEIGHT_RANGE` separately for the
+milestone and the target.
 """
 
 from __future__ import annotations
@@ -32,6 +33,12 @@ HOLD_STEPS = 6
 """Steps the block is held still at the target at the end."""
 MILESTONE_TOL_M = 0.015
 TARGET_TOL_M = 0.015
+MAX_SKIP = 4
+"""At most this many consecutive frames lie out of the Sawyer's reach (paper Sec. 4: "requires
+to skip 1-4 states with the meta window size of 5"), so a feasible frame is always in the window."""
+OUT_OF_REACH_MARGIN_M = 0.01
+"""A frame counts as out of reach for `MAX_SKIP` when |y| > reach + this (conservative: frames up
+to 2 cm beyond the box are feasible in principle, but only with the block pressed to its edge)."""
 
 
 def sample_task(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
@@ -91,6 +98,13 @@ def check(frames: np.ndarray, meta: dict[str, Any]) -> str | None:
         return "no frame outside the Sawyer's reach box"
     if not inside[-1]:
         return "the last frame is outside the Sawyer's reach box"
+    out = np.abs(frames[:, 1]) > high[1] + OUT_OF_REACH_MARGIN_M
+    longest = run = 0
+    for flag in out:
+        run = run + 1 if flag else 0
+        longest = max(longest, run)
+    if longest > MAX_SKIP:
+        return f"{longest} consecutive frames out of reach (at most {MAX_SKIP})"
     near_milestone = float(np.min(np.linalg.norm(frames[:, :3] - meta["milestone_xyz"], axis=1)))
     if near_milestone > MILESTONE_TOL_M:
         return f"passed {near_milestone:.3f} m from the milestone"
