@@ -377,5 +377,5 @@ def test_failed_attempts_retry_with_the_next_sub_seed(monkeypatch: pytest.Monkey
     draws.clear()
     baxter._record(np.random.SeedSequence(5), script, fail_twice)
     assert draws == first  # deterministic, and a SeedSequence acts like its int seed
-    with pytest.raises(baxter.DemoScriptError, match="4 attempts for seed 5: scripted failure"):
+    with pytest.raises(baxter.DemoScriptError, match=f"{baxter.MAX_ATTEMPTS} attempts for seed 5: scripted failure"):
         baxter._record(5, script, lambda frames, meta: "scripted failure")
