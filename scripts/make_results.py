@@ -95,9 +95,12 @@ def curves(runs: dict[tuple[str, str], list[dict]], out: Path) -> list[str]:
             if not rs:
                 continue
             any_run = True
-            n = min(len(r["rows"]) for r in rs)
-            steps = np.array([float(x["env_steps"]) for x in rs[0]["rows"][:n]])
-            succ = np.array([[float(x["success_rate"]) for x in r["rows"][:n]] for r in rs])
+            # Seeds may differ in length: average at the env steps (to 1K) all of them evaluated at,
+            # each seed's last row at that step (a run's final 100-demo evaluation repeats its last step).
+            by_step = [{round(float(x["env_steps"]), -3): float(x["success_rate"]) for x in r["rows"]} for r in rs]
+            common = sorted(set.intersection(*(set(b) for b in by_step)))
+            steps = np.array(common)
+            succ = np.array([[b[k] for k in common] for b in by_step])
             (line,) = ax.plot(steps, succ.mean(0), label=f"{label} (mean of {len(rs)} seeds)")
             if len(rs) > 1:
                 ax.fill_between(steps, succ.min(0), succ.max(0), alpha=0.2, color=line.get_color())
