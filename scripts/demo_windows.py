@@ -18,13 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from silo.demos.format import load_demos
-from silo.envs import geometry as geo
-
-
-def longest_run(flags: np.ndarray) -> int:
-    """Length of the longest run of True in `flags` (0 if none)."""
-    runs = np.diff(np.flatnonzero(np.concatenate([[True], ~flags, [True]]))) - 1
-    return int(runs.max())
+from silo.demos.pick_script import OUT_OF_REACH_MARGIN_M, longest_out_of_reach_run
 
 
 def main() -> None:
@@ -39,8 +33,8 @@ def main() -> None:
     if a.time_budget:
         failed = {int(m["demo"]) for m in json.loads(Path(a.time_budget).read_text())["missed_detail"]}
     out: dict[str, object] = {"demos": a.demos, "num_demos": len(demos), "window": a.window}
-    for margin in (0.01, 0.02):
-        runs = [longest_run(np.abs(d.positions[:, 1]) > geo.PICK_REACH_Y_DEFAULT + margin) for d in demos]
+    for margin in (OUT_OF_REACH_MARGIN_M, 0.02):
+        runs = [longest_out_of_reach_run(d.positions, margin_m=margin) for d in demos]
         blocked = {i for i, r in enumerate(runs) if r >= a.window}
         row: dict[str, object] = {
             "longest_out_of_reach_run_histogram": np.bincount(runs).tolist(),

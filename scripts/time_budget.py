@@ -77,17 +77,27 @@ def main() -> None:
     episodes: list[dict[str, Any]] = []
     for i, d in enumerate(demos):
         clock = _Clocked(agent.meta, env)
+        sub = demo_subgoals(cfg.task, d.frames)
         r = rollout(
-            env, demo_subgoals(cfg.task, d.frames), clock, agent.low, window_size=cfg.meta_window,
-            threshold_m=cfg.threshold_m, greedy=True, rng=rng, seed=EVAL_SEED_BASE + i,
+            env,
+            sub,
+            clock,
+            agent.low,
+            window_size=cfg.meta_window,
+            threshold_m=cfg.threshold_m,
+            greedy=True,
+            rng=rng,
+            seed=EVAL_SEED_BASE + i,
         )
         ends = [*clock.times[1:], env.t]
-        sub = demo_subgoals(cfg.task, d.frames)
         for g, dist, t0, t1 in zip(r.chosen, r.goal_distance_m, clock.times, ends, strict=True):
             pick = {"dist": dist, "reached": g in r.reached, "steps": t1 - t0, "left": limit - t0}
             if not pick["reached"]:
                 pick.update(
-                    demo=i, frame=g, goal=sub[g].tolist(), object_end=r.low.achieved[-1].tolist(),
+                    demo=i,
+                    frame=g,
+                    goal=sub[g].tolist(),
+                    object_end=r.low.achieved[-1].tolist(),
                     gripper_end=r.low.obs[-1][7:10].tolist(),
                 )
             picks.append(pick)

@@ -88,6 +88,15 @@ def run(driver: BaxterDriver, rng: np.random.Generator) -> dict[str, Any]:
     return {"milestone_xyz": milestone, "target_xyz": target}
 
 
+def longest_out_of_reach_run(
+    frames: np.ndarray, reach_y: float = geo.PICK_REACH_Y_DEFAULT, margin_m: float = OUT_OF_REACH_MARGIN_M
+) -> int:
+    """The most consecutive frames (T, >= 2) with |y| > reach_y + margin_m (0 if none)."""
+    out = np.abs(np.asarray(frames)[:, 1]) > reach_y + margin_m
+    runs = np.diff(np.flatnonzero(np.concatenate([[True], ~out, [True]]))) - 1
+    return int(runs.max())
+
+
 def check(frames: np.ndarray, meta: dict[str, Any]) -> str | None:
     """None if the pick-and-place demonstration is usable, else what is wrong with it."""
     if len(frames) < 4:
@@ -98,11 +107,7 @@ def check(frames: np.ndarray, meta: dict[str, Any]) -> str | None:
         return "no frame outside the Sawyer's reach box"
     if not inside[-1]:
         return "the last frame is outside the Sawyer's reach box"
-    out = np.abs(frames[:, 1]) > high[1] + OUT_OF_REACH_MARGIN_M
-    longest = run = 0
-    for flag in out:
-        run = run + 1 if flag else 0
-        longest = max(longest, run)
+    longest = longest_out_of_reach_run(frames, high[1])
     if longest > MAX_SKIP:
         return f"{longest} consecutive frames out of reach (at most {MAX_SKIP})"
     near_milestone = float(np.min(np.linalg.norm(frames[:, :3] - meta["milestone_xyz"], axis=1)))
