@@ -5,12 +5,9 @@
 For Obstacle push (and its real twin): every held-out episode is rolled out with greedy policies
 and the evaluation's seeds; at each meta pick the window's candidate frames are classed by where
 they put the block relative to the obstacle (xy, axis-aligned squares):
-
-- `infeasible`: the block's square would overlap the obstacle's so deeply that no collision-free
-  block centre lies within the sub-goal threshold of the frame;
-- `behind`: feasible, past the obstacle's centre in x and overlapping it in y, so reaching it
-  takes the way round the obstacle and back behind it;
-- `clear`: every other frame.
+`infeasible` (no collision-free block centre within the sub-goal threshold), `behind` (feasible,
+past the obstacle and in line with it: the way round and back behind it) or `clear`
+(`silo.envs.geometry.obstacle_frame_class`).
 
 Prints and writes, per class of the chosen frame, how often it was picked and reached; for the
 windows that held both an infeasible and a feasible frame, how often the meta chose an
@@ -33,23 +30,13 @@ from silo.checkpoint import load_weights, read_config
 from silo.demos.format import load_demos
 from silo.embeddings import wrap_env
 from silo.envs import make_task
-from silo.envs.geometry import BLOCK_HALF_SIZE
+from silo.envs.geometry import obstacle_frame_class
 from silo.evaluate import EVAL_SEED_BASE
 from silo.evaluate_cli import _resolve
 from silo.rollout import rollout
 from silo.subgoals import demo_subgoals
 
 CLASSES = ("infeasible", "behind", "clear")
-
-
-def frame_class(goal_xy: np.ndarray, centre_xy: np.ndarray, reach_xy: np.ndarray, threshold_m: float) -> str:
-    """The class of one candidate frame (see the module docstring); `reach_xy` = block + obstacle
-    half sizes, so the squares overlap iff |goal - centre| < reach on both axes."""
-    goal_xy = np.asarray(goal_xy, dtype=float)
-    d = np.abs(goal_xy - centre_xy)
-    if np.all(d < reach_xy) and float(np.min(reach_xy - d)) > threshold_m:
-        return "infeasible"  # the nearest collision-free centre is beyond the threshold
-    return "behind" if goal_xy[0] > centre_xy[0] and d[1] < reach_xy[1] else "clear"
 
 
 class _Recording:
@@ -83,8 +70,7 @@ def main() -> None:
     box = env.unwrapped.obstacle_box()
     if box is None:
         raise SystemExit(f"{cfg.task}: the task has no obstacle")
-    centre_xy = np.asarray(box[0][:2], dtype=float)
-    reach_xy = np.asarray(box[1][:2], dtype=float) + BLOCK_HALF_SIZE[:2]
+    centre_xy, half_xy = np.asarray(box[0][:2], dtype=float), np.asarray(box[1][:2], dtype=float)
     agent = SiloAgent.for_env(cfg, env)
     load_weights(agent, path)
     rng = np.random.default_rng(cfg.seed)
@@ -110,7 +96,7 @@ def main() -> None:
         )
         successes += int(r.success)
         for pick, g in zip(meta.picks, r.chosen, strict=True):
-            classes = [frame_class(c[:2], centre_xy, reach_xy, cfg.threshold_m) for c in pick["cands"]]
+            classes = [obstacle_frame_class(c[:2], centre_xy, half_xy, cfg.threshold_m) for c in pick["cands"]]
             picked = classes[pick["choice"]]
             chosen[picked]["picked"] += 1
             chosen[picked]["reached"] += int(g in r.reached)

@@ -264,3 +264,22 @@ def test_scripted_pick_and_place_cannot_reach_the_lateral_milestone(pick_env: An
         assert blocks[-1, 2] > geo.BLOCK_REST_Z + 0.04  # still carried, pressed against the reach limit
         assert side * blocks[-1, 1] > high_y - 0.02
         assert np.min(np.linalg.norm(blocks - milestone, axis=1)) >= geo.SUBGOAL_THRESHOLD_M
+
+
+@pytest.mark.parametrize(
+    ("goal_xy", "expected"),
+    [
+        ((0.16, 0.0), "infeasible"),  # the obstacle's centre
+        ((0.145, 0.0), "infeasible"),  # 2.5 cm into the overlap from the near side: beyond 2 cm
+        ((0.125, 0.0), "clear"),  # 0.5 cm into it from the near side: reachable, in front
+        ((0.16, 0.025), "clear"),  # beside it, 1.5 cm into the overlap: reachable from the side
+        ((0.195, 0.0), "behind"),  # 0.5 cm into the overlap from the far side
+        ((0.25, 0.03), "behind"),  # past it and in line with it
+        ((0.25, 0.045), "clear"),  # past it, out of line
+        ((0.0, 0.0), "clear"),  # the block's start
+    ],
+)
+def test_obstacle_frame_class(goal_xy: tuple[float, float], expected: str) -> None:
+    """Obstacle 4 x 4 cm at x = 0.16 and a 4 cm block: squares overlap within 4 cm on both axes."""
+    half = geo.OBSTACLE_HALF_SIZE[:2]
+    assert geo.obstacle_frame_class(np.array(goal_xy), np.array([0.16, 0.0]), half, 0.02) == expected

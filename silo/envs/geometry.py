@@ -30,6 +30,7 @@ __all__ = [
     "PUSH_START_RADIUS_M",
     "SUBGOAL_THRESHOLD_M",
     "TABLE_TOP_Z",
+    "obstacle_frame_class",
     "pick_reach_box",
     "push_obstacle_center",
 ]
@@ -85,3 +86,24 @@ def pick_reach_box(reach_y: float = PICK_REACH_Y_DEFAULT) -> tuple[np.ndarray, n
     low = np.array([-0.20, -reach_y, TABLE_TOP_Z])
     high = np.array([0.20, reach_y, TABLE_TOP_Z + 0.25])
     return low, high
+
+
+def obstacle_frame_class(
+    goal_xy: np.ndarray, obstacle_xy: np.ndarray, obstacle_half_xy: np.ndarray, threshold_m: float
+) -> str:
+    """Where a push sub-goal puts the block relative to the obstacle (xy, axis-aligned squares).
+
+    - "infeasible": the block's square would overlap the obstacle's so deeply that no
+      collision-free block centre lies within `threshold_m` of the sub-goal;
+    - "behind": feasible, past the obstacle's centre in x and in line with it in y (the squares
+      would overlap in y): reaching it takes the way round the obstacle and back behind it;
+    - "clear": every other sub-goal.
+
+    Metres throughout; the block's half size is `BLOCK_HALF_SIZE`.
+    """
+    reach = np.asarray(obstacle_half_xy, dtype=float) + BLOCK_HALF_SIZE[:2]
+    goal = np.asarray(goal_xy, dtype=float)
+    d = np.abs(goal - np.asarray(obstacle_xy, dtype=float))
+    if np.all(d < reach) and float(np.min(reach - d)) > threshold_m:
+        return "infeasible"  # the nearest collision-free centre is min(reach - d) away
+    return "behind" if goal[0] > obstacle_xy[0] and d[1] < reach[1] else "clear"
