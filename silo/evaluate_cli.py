@@ -10,7 +10,7 @@ import torch
 
 from silo.agent import SiloAgent
 from silo.checkpoint import load_weights, read_config
-from silo.demos.format import load_demos
+from silo.demos.format import frames_digest, load_demos
 from silo.embeddings import wrap_env
 from silo.envs import make_task
 from silo.evaluate import evaluate
@@ -38,7 +38,8 @@ def run_eval(
     if embedding is not None:
         cfg = dataclasses.replace(cfg, embedding=embedding[0], embedding_weights=embedding[1])
     torch.set_num_threads(cfg.torch_threads)
-    demo_list = load_demos(demos or cfg.eval_demos)
+    demos_file = demos or cfg.eval_demos
+    demo_list = load_demos(demos_file)
     if num is not None:
         if num <= 0:
             raise ValueError(f"--num must be > 0 (got {num})")
@@ -59,5 +60,11 @@ def run_eval(
         )
     finally:
         env.close()
-    result.update(task=cfg.task, meta=cfg.meta, checkpoint=str(checkpoint))
+    result.update(
+        task=cfg.task,
+        meta=cfg.meta,
+        checkpoint=str(checkpoint),
+        demos=str(demos_file),
+        demos_frames_sha256=frames_digest(demo_list),
+    )
     return result

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 
+from silo.demos.format import frames_digest, load_demos
+
 
 def silo(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
     return subprocess.run([sys.executable, "-m", "silo", *args], capture_output=True, text=True, cwd=cwd, timeout=600)
@@ -101,6 +103,8 @@ def test_train_resume_and_eval(tmp_path: Path, demo_files: tuple[Path, Path]) ->
     assert r.returncode == 0, r.stderr[-2000:]
     result = json.loads(r.stdout)
     assert result["num_demos"] == 2 and set(result) >= {"success_rate", "coverage", "task", "meta"}
+    assert result["demos"] == str(test)
+    assert result["demos_frames_sha256"] == frames_digest(load_demos(test)[:2])  # the demos evaluated
 
 
 def test_bad_inputs_give_clear_errors(tmp_path: Path, demo_files: tuple[Path, Path]) -> None:

@@ -308,6 +308,30 @@ def test_atomic_write_fails_midway(tmp_path: Path, push_demos: list[Demonstratio
     assert list(tmp_path.iterdir()) == []
 
 
+def test_frames_digest_tracks_frames_not_file_layout(tmp_path: Path, pick_demos: list[Demonstration]) -> None:
+    a, b = tmp_path / "a.h5", tmp_path / "b.h5"
+    save_demos(a, pick_demos, "pick-and-place", "train", 0)
+    save_demos(b, pick_demos, "pick-and-place", "train", 7)  # other header, same frames
+    digest = fmt.frames_digest(load_demos(a))
+    assert digest == fmt.frames_digest(load_demos(b)) == fmt.frames_digest(pick_demos)
+    assert len(digest) == 64
+    moved = [Demonstration(d.frames.copy(), d.task, d.index) for d in pick_demos]
+    moved[-1].frames[-1, 0] += 1e-6  # one coordinate of one frame
+    first_two = pick_demos[:2]
+    split = [  # the same frames, the boundary between demos moved by one frame
+        Demonstration(first_two[0].frames[:-1], "pick-and-place", 0),
+        Demonstration(np.concatenate([first_two[0].frames[-1:], first_two[1].frames]), "pick-and-place", 1),
+    ]
+    cases = {  # name: (changed demos, the demos they must be told apart from)
+        "one coordinate": (moved, pick_demos),
+        "order": (pick_demos[::-1], pick_demos),
+        "one demo fewer": (pick_demos[:-1], pick_demos),
+        "frame moved across demos": (split, first_two),
+    }
+    for case, (changed, reference) in cases.items():
+        assert fmt.frames_digest(changed) != fmt.frames_digest(reference), case
+
+
 # -- the command line ------------------------------------------------------------------------
 def test_cli_generate_and_inspect(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     from silo.cli import main
@@ -322,8 +346,10 @@ def test_cli_generate_and_inspect(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert info["task"] == "pick-and-place" and info["split"] == "test" and info["num_demos"] == 1
     assert info["generator_seed"] == DEFAULT_SPLITS["test"].seed
     assert info["frames_per_demo"]["min"] >= 4 and info["path_length_m"]["min"] > 0.2
+    assert info["frames_sha256"] == fmt.frames_digest(load_demos(out))
     assert main(["demos", "inspect", str(out)]) == 0
-    assert "frames per demo" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert "frames per demo" in text and info["frames_sha256"] in text
 
 
 def test_cli_inspect_corrupt_file_exits_2(tmp_path: Path, good_file: Path) -> None:

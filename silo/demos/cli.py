@@ -26,6 +26,7 @@ from silo.demos.format import (
     TASKS,
     DemoFileError,
     Demonstration,
+    frames_digest,
     load_demos,
     save_demos,
     split_spec,
@@ -129,6 +130,7 @@ def summarize(path: str) -> dict[str, Any]:
         "schema_version": header["schema_version"],
         "frame_spacing_m": header.get("frame_spacing_m"),
         "num_demos": len(demos),
+        "frames_sha256": frames_digest(demos),
         "frames_per_demo": {
             "min": int(lengths.min()),
             "mean": round(float(lengths.mean()), 2),
@@ -169,4 +171,5 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     print(f"  path length (m)  min {p['min']:.3f}  mean {p['mean']:.3f}  max {p['max']:.3f}")
     for key, label in (("start_xyz_m", "start"), ("end_xyz_m", "end")):
         print(f"  {label:5s} xyz (m)  {_fmt(info[key]['min'])} .. {_fmt(info[key]['max'])}")
+    print(f"  frames sha256    {info['frames_sha256']}")
     return 0

@@ -21,6 +21,7 @@ demonstrations lives in `silo.demos.splits`.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import os
 import tempfile
 from collections.abc import Sequence
@@ -41,6 +42,7 @@ __all__ = [
     "DemoFileError",
     "Demonstration",
     "SplitSpec",
+    "frames_digest",
     "frames_problem",
     "generate_split",
     "load_demos",
@@ -105,6 +107,19 @@ class Demonstration:
 
     def __len__(self) -> int:
         return int(self.frames.shape[0])
+
+
+def frames_digest(demos: Sequence[Demonstration]) -> str:
+    """SHA-256 (hex) of the demonstrations' frames, in file order: each demo's (T, 7) shape as two
+    little-endian int64 and its frames as little-endian float32. Two files with the same digest
+    hold the same frames, whatever their HDF5 layout or timestamps: `silo demos inspect` and
+    `silo eval` print it so a re-made `data/` can be checked against a published one."""
+    h = hashlib.sha256()
+    for d in demos:
+        arr = np.ascontiguousarray(d.frames, dtype="<f4")
+        h.update(np.asarray(arr.shape, dtype="<i8").tobytes())
+        h.update(arr.tobytes())
+    return h.hexdigest()
 
 
 class DemoFileError(ValueError):
