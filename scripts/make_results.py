@@ -23,6 +23,10 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.ticker import FuncFormatter
+
+STEPS_K = FuncFormatter(lambda x, _pos: f"{x / 1000:g}K" if x else "0")
+"""Env-step axis labels in thousands (20K, 140K), so that long runs' ticks do not run together."""
 
 PAPER = {  # Table 1 of the paper: success (coverage)
     ("obstacle-push", "sequential"): (0.00, 0.424),
@@ -101,7 +105,7 @@ def curves(runs: dict[tuple[str, str], list[dict]], out: Path) -> list[str]:
             common = sorted(set.intersection(*(set(b) for b in by_step)))
             steps = np.array(common)
             succ = np.array([[b[k] for k in common] for b in by_step])
-            (line,) = ax.plot(steps, succ.mean(0), label=f"{label} (mean of {len(rs)} seeds)")
+            (line,) = ax.plot(steps, succ.mean(0), label=f"{label} (mean of {len(rs)} seeds)" if len(rs) > 1 else f"{label} (1 seed)")
             if len(rs) > 1:
                 ax.fill_between(steps, succ.min(0), succ.max(0), alpha=0.2, color=line.get_color())
             for r in rs:  # each seed in full (they may differ in length)
@@ -112,6 +116,7 @@ def curves(runs: dict[tuple[str, str], list[dict]], out: Path) -> list[str]:
             plt.close(fig)
             continue
         ax.set_xlabel("environment steps")
+        ax.xaxis.set_major_formatter(STEPS_K)
         ax.set_ylabel("held-out success rate")
         ax.set_ylim(-0.02, 1.02)
         ax.set_title(task)
@@ -142,6 +147,7 @@ def dist_vs_local(root: Path, out: Path) -> list[str]:
                 ax.plot(steps, [float(r[key]) for r in rows], marker="o", label=label)
         for ax, key in zip(axes, ("held-out success rate", "held-out coverage"), strict=True):
             ax.set_xlabel("environment steps")
+            ax.xaxis.set_major_formatter(STEPS_K)
             ax.set_ylabel(key)
             ax.set_ylim(-0.02, 1.02)
             ax.legend(fontsize=8)
