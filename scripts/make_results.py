@@ -105,7 +105,8 @@ def curves(runs: dict[tuple[str, str], list[dict]], out: Path) -> list[str]:
             common = sorted(set.intersection(*(set(b) for b in by_step)))
             steps = np.array(common)
             succ = np.array([[b[k] for k in common] for b in by_step])
-            (line,) = ax.plot(steps, succ.mean(0), label=f"{label} (mean of {len(rs)} seeds)" if len(rs) > 1 else f"{label} (1 seed)")
+            seeds = f"mean of {len(rs)} seeds" if len(rs) > 1 else "1 seed"
+            (line,) = ax.plot(steps, succ.mean(0), label=f"{label} ({seeds})")
             if len(rs) > 1:
                 ax.fill_between(steps, succ.min(0), succ.max(0), alpha=0.2, color=line.get_color())
             for r in rs:  # each seed in full (they may differ in length)
