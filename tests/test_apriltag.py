@@ -34,6 +34,7 @@ from silo.demos.video import (
     object_frame,
     parse_camera_pose,
     quat_to_mat,
+    release_detector,
     track_video,
 )
 from silo.testing.apriltag_scene import BLOCK_HALF_SIZE_M, TagBlockScene, tag_family, tag_image
@@ -120,7 +121,11 @@ def test_tag_image_is_the_family_code(tag_id: int) -> None:
     assert np.array_equal(np.rot90(image[8:-8:8, 8:-8:8] > 0, 2), aruco > 0)
     import pupil_apriltags
 
-    found = pupil_apriltags.Detector("tag36h11").detect(np.pad(image, 16, constant_values=255))
+    detector = pupil_apriltags.Detector("tag36h11")
+    try:
+        found = detector.detect(np.pad(image, 16, constant_values=255))
+    finally:
+        release_detector(detector)
     assert [(d.tag_id, d.hamming) for d in found] == [(tag_id, 0)]
 
 
@@ -282,3 +287,21 @@ def test_bad_inputs_are_named(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     rc, err = _main_error([str(tmp_path / "empty"), *flags, "--min-frames", "1"], capsys)
     assert rc == 2 and "--min-frames must be >= 2" in err
     assert not (tmp_path / "x.h5").exists()
+
+
+def test_release_detector_frees_in_order_and_disarms_del() -> None:
+    """pupil_apriltags' own __del__ frees the tag families before the detector that still reads
+    them (an intermittent segfault seen in this suite); release_detector must leave __del__ nothing."""
+    import pupil_apriltags
+
+    image = np.pad(tag_image(TAG_ID, tag_family("tag36h11"), pixels_per_cell=8), 16, constant_values=255)
+    for _ in range(30):
+        detector = pupil_apriltags.Detector("tag36h11")
+        assert [d.tag_id for d in detector.detect(image)] == [TAG_ID]
+        release_detector(detector)
+        assert detector.tag_detector_ptr is None and detector.tag_families == {}
+        release_detector(detector)  # twice is a no-op
+        del detector  # __del__ now does nothing
+    tag = TagDetector("tag36h11", 0.05, CameraIntrinsics(500.0, 500.0, 64.0, 64.0))
+    tag.close()
+    tag.close()

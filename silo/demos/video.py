@@ -60,6 +60,7 @@ __all__ = [
     "parse_vector",
     "quat_to_mat",
     "read_frames",
+    "release_detector",
     "thin_by_spacing",
     "track_video",
 ]
@@ -217,8 +218,32 @@ def object_frame(tag: TagPose, camera_pose: np.ndarray, tag_offset_m: np.ndarray
     return np.concatenate([position, quat])
 
 
+def release_detector(detector: Any) -> None:
+    """Free a `pupil_apriltags.Detector`'s C objects: the detector first, then its tag families.
+
+    The bindings' own `__del__` frees the families first, and the C detector's destroy then reads
+    them: an intermittent segfault (pupil-labs/apriltags issues #46 and #34; the fix, pull request
+    #65, is not released). This frees them in the C library's order and disarms `__del__`
+    (`tag_detector_ptr` None). Safe to call twice.
+    """
+    ptr = getattr(detector, "tag_detector_ptr", None)
+    if ptr is None:
+        return
+    detector.tag_detector_ptr = None
+    lib = detector.libc
+    lib.apriltag_detector_destroy.restype = None
+    lib.apriltag_detector_destroy(ptr)
+    for family, handle in detector.tag_families.items():
+        destroy = getattr(lib, f"{family}_destroy")
+        destroy.restype = None
+        destroy(handle)
+    detector.tag_families = {}
+
+
 class TagDetector:
     """A `pupil_apriltags.Detector` for one family that returns the wanted tag's pose per frame.
+
+    Its C objects are freed by `close()` (or when it is garbage collected) via `release_detector`.
 
     `tag_id` None accepts a frame with exactly one tag of the family and refuses (RecordVideoError)
     a frame with several, which would make the track ambiguous.
@@ -241,6 +266,15 @@ class TagDetector:
         except Exception as exc:  # the bindings raise a bare Exception for an unknown family
             raise RecordVideoError(f"--tag-family {family!r}: {exc}") from None
         self.family, self.tag_size_m, self.intrinsics, self.tag_id = family, tag_size_m, intrinsics, tag_id
+
+    def close(self) -> None:
+        """Free the C detector (see `release_detector`); `detect` must not be called after it."""
+        detector = getattr(self, "_detector", None)
+        if detector is not None:
+            release_detector(detector)
+
+    def __del__(self) -> None:
+        self.close()
 
     def detect(self, gray: np.ndarray) -> TagPose | None:
         """The wanted tag's pose in `gray` (H, W) uint8, or None if it is not (reliably) seen."""
