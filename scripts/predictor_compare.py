@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from silo.embeddings.dataset import load_frames, load_many
+from silo.embeddings.dataset import load_many
 from silo.embeddings.position_predictor import error_stats_mm, load_predictor, split_episodes
 
 
@@ -37,7 +37,10 @@ def main() -> int:
     frames = load_many(args.data)
     _, held = split_episodes(frames.episodes, 0.2, seed)
     k = args.data.index(args.only)
-    sizes = [len(load_frames(p)) for p in args.data]
+    sizes = []  # frames per file, from the small `positions` array only (load_many read them all)
+    for path in args.data:
+        with np.load(path) as z:
+            sizes.append(int(z["positions"].shape[0]))
     lo, hi = int(np.sum(sizes[:k])), int(np.sum(sizes[: k + 1]))
     held = held[(held >= lo) & (held < hi)]
     if len(held) == 0:

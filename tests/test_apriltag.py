@@ -31,6 +31,7 @@ from silo.demos.video import (
     TagPose,
     format_indices,
     mat_to_quat,
+    new_detector,
     object_frame,
     parse_camera_pose,
     quat_to_mat,
@@ -119,13 +120,7 @@ def test_tag_image_is_the_family_code(tag_id: int) -> None:
     # data), stored turned by 180 degrees; the detector below and the yaw checks pin the orientation.
     aruco = cv2.aruco.generateImageMarker(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_APRILTAG_36h11), tag_id, 8)
     assert np.array_equal(np.rot90(image[8:-8:8, 8:-8:8] > 0, 2), aruco > 0)
-    import pupil_apriltags
-
-    detector = pupil_apriltags.Detector("tag36h11")
-    try:
-        found = detector.detect(np.pad(image, 16, constant_values=255))
-    finally:
-        release_detector(detector)
+    found = new_detector("tag36h11").detect(np.pad(image, 16, constant_values=255))
     assert [(d.tag_id, d.hamming) for d in found] == [(tag_id, 0)]
 
 
@@ -291,17 +286,16 @@ def test_bad_inputs_are_named(tmp_path: Path, capsys: pytest.CaptureFixture[str]
 
 def test_release_detector_frees_in_order_and_disarms_del() -> None:
     """pupil_apriltags' own __del__ frees the tag families before the detector that still reads
-    them (an intermittent segfault seen in this suite); release_detector must leave __del__ nothing."""
-    import pupil_apriltags
-
+    them (an intermittent segfault seen in this suite); release_detector must leave __del__ nothing,
+    and new_detector's detectors (TagDetector's too) must free themselves safely when collected."""
     image = np.pad(tag_image(TAG_ID, tag_family("tag36h11"), pixels_per_cell=8), 16, constant_values=255)
     for _ in range(30):
-        detector = pupil_apriltags.Detector("tag36h11")
+        detector = new_detector("tag36h11")
         assert [d.tag_id for d in detector.detect(image)] == [TAG_ID]
         release_detector(detector)
         assert detector.tag_detector_ptr is None and detector.tag_families == {}
         release_detector(detector)  # twice is a no-op
         del detector  # __del__ now does nothing
-    tag = TagDetector("tag36h11", 0.05, CameraIntrinsics(500.0, 500.0, 64.0, 64.0))
-    tag.close()
-    tag.close()
+    for _ in range(30):  # no explicit release: __del__ frees in order
+        assert [d.tag_id for d in new_detector("tag36h11").detect(image)] == [TAG_ID]
+        TagDetector("tag36h11", 0.05, CameraIntrinsics(500.0, 500.0, 64.0, 64.0))

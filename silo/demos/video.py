@@ -30,6 +30,7 @@ demonstrations (one per `--frame-spacing-m` of block travel; 0 keeps every frame
 from __future__ import annotations
 
 import argparse
+import functools
 import re
 import sys
 from collections.abc import Iterator, Sequence
@@ -54,6 +55,7 @@ __all__ = [
     "cmd_record_video",
     "format_indices",
     "mat_to_quat",
+    "new_detector",
     "object_frame",
     "parse_camera_pose",
     "parse_intrinsics",
@@ -224,7 +226,8 @@ def release_detector(detector: Any) -> None:
     The bindings' own `__del__` frees the families first, and the C detector's destroy then reads
     them: an intermittent segfault (pupil-labs/apriltags issues #46 and #34; the fix, pull request
     #65, is not released). This frees them in the C library's order and disarms `__del__`
-    (`tag_detector_ptr` None). Safe to call twice.
+    (`tag_detector_ptr` None). Safe to call twice. Detectors made by `new_detector` call it from
+    their `__del__`, so they need no explicit release.
     """
     ptr = getattr(detector, "tag_detector_ptr", None)
     if ptr is None:
@@ -240,10 +243,25 @@ def release_detector(detector: Any) -> None:
     detector.tag_families = {}
 
 
+@functools.cache
+def _detector_class() -> type:
+    import pupil_apriltags
+
+    class _Detector(pupil_apriltags.Detector):  # type: ignore[misc,name-defined]
+        def __del__(self) -> None:
+            release_detector(self)
+
+    return _Detector
+
+
+def new_detector(families: str, **kwargs: Any) -> Any:
+    """A `pupil_apriltags.Detector(families, **kwargs)` that frees its C objects safely when it is
+    garbage collected (`release_detector`). Use it instead of the bare class everywhere."""
+    return _detector_class()(families=families, **kwargs)
+
+
 class TagDetector:
     """A `pupil_apriltags.Detector` for one family that returns the wanted tag's pose per frame.
-
-    Its C objects are freed by `close()` (or when it is garbage collected) via `release_detector`.
 
     `tag_id` None accepts a frame with exactly one tag of the family and refuses (RecordVideoError)
     a frame with several, which would make the track ambiguous.
@@ -258,23 +276,12 @@ class TagDetector:
         quad_decimate: float = 1.0,
     ) -> None:
         try:
-            import pupil_apriltags
+            self._detector = new_detector(family, quad_decimate=quad_decimate)
         except ImportError as exc:  # a declared dependency; say how to get it rather than fail obscurely
             raise RecordVideoError(f"pupil-apriltags is not installed ({exc}); pip install pupil-apriltags") from None
-        try:
-            self._detector = pupil_apriltags.Detector(families=family, quad_decimate=quad_decimate)
         except Exception as exc:  # the bindings raise a bare Exception for an unknown family
             raise RecordVideoError(f"--tag-family {family!r}: {exc}") from None
         self.family, self.tag_size_m, self.intrinsics, self.tag_id = family, tag_size_m, intrinsics, tag_id
-
-    def close(self) -> None:
-        """Free the C detector (see `release_detector`); `detect` must not be called after it."""
-        detector = getattr(self, "_detector", None)
-        if detector is not None:
-            release_detector(detector)
-
-    def __del__(self) -> None:
-        self.close()
 
     def detect(self, gray: np.ndarray) -> TagPose | None:
         """The wanted tag's pose in `gray` (H, W) uint8, or None if it is not (reliably) seen."""

@@ -63,13 +63,9 @@ class TagFamily:
 
 def tag_family(name: str = "tag36h11") -> TagFamily:
     """Copy family `name`'s code table out of the libapriltag that pupil-apriltags loads."""
-    import pupil_apriltags
+    from silo.demos.video import new_detector
 
-    from silo.demos.video import release_detector
-
-    detector = pupil_apriltags.Detector(families=name)
-    lib: Any = detector.libc
-    release_detector(detector)  # its own __del__ can segfault (see release_detector)
+    lib: Any = new_detector(name).libc
     create, destroy = getattr(lib, f"{name}_create"), getattr(lib, f"{name}_destroy")
     create.restype = ctypes.POINTER(_Family)
     destroy.restype = None
