@@ -154,7 +154,7 @@ def dist_vs_local(root: Path, out: Path) -> list[str]:
             ax.legend(fontsize=8)
         fig.suptitle(f"{dist_dir.parent.name}: {local_dir.name}, local vs distributed")
         fig.tight_layout()
-        path = out / f"dist-vs-local-{dist_dir.parent.name}-{local_dir.name}.png"
+        path = out / f"dist-vs-local-{dist_dir.parent.name}-{dist_dir.name}.png"  # one per distributed run
         fig.savefig(path, dpi=120)
         plt.close(fig)
         written.append(str(path))
