@@ -17,6 +17,14 @@ from silo.checkpoint import load_weights, read_config, save_release
 from silo.envs import make_task
 
 
+def distributed_flags(run: Path) -> str:
+    """' --distributed --actors N' for a distributed run (its run.json lists the actors), else ''."""
+    run_json = run / "run.json"
+    if not run_json.is_file():
+        return ""
+    return f" --distributed --actors {len(json.loads(run_json.read_text())['actors'])}"
+
+
 def main() -> None:
     run, dest = Path(sys.argv[1]), Path(sys.argv[2])
     cfg = read_config(run / "checkpoint")
@@ -29,7 +37,8 @@ def main() -> None:
         "source_run": str(run),
         "env_steps": json.loads((run / "checkpoint" / "state.json").read_text())["env_steps"],
         "held_out": {k: final[k] for k in ("num_demos", "success_rate", "coverage", "subgoal_reach_rate")},
-        "recreate": f"silo train --task {cfg.task} --meta {cfg.meta} --seed {cfg.seed} --steps {cfg.steps} --out {run}",
+        "recreate": f"silo train{distributed_flags(run)} --task {cfg.task} --meta {cfg.meta} --seed {cfg.seed} "
+        f"--steps {cfg.steps} --out {run}",
         "evaluate": f"silo eval --checkpoint {dest} --demos data/{cfg.task}-test.h5 --json",
     }
     save_release(agent, dest, info)
