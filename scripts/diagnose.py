@@ -5,7 +5,9 @@
 For each episode whose final frame is not reached: where the failed sub-goal lies (before the
 obstacle, beside/behind it, after it), how far the block was from it at the end (xy and z),
 whether the block was tilted (|z - rest| > 5 mm), and the meta Q-values of the window at the
-start. Writes the figures as JSON next to stdout.
+start. For the failures before the obstacle it also lists the picks, the frame's and the block's
+xy (start and end, metres), the block's closest approach to the frame and how far it moved (cm),
+and counts those lost at the episode's first pick. Writes the figures as JSON next to stdout.
 """
 
 from __future__ import annotations
@@ -31,7 +33,8 @@ def main() -> None:
     res = run_eval(Path(a.checkpoint), a.demos, a.num, keep_paths=True)
     demos = [d.positions for d in load_demos(a.demos)[: a.num]]  # object xyz: push / pick only
     rows = []
-    for demo, ep in zip(demos, res["episodes"], strict=True):
+    before: list[dict[str, object]] = []
+    for i, (demo, ep) in enumerate(zip(demos, res["episodes"], strict=True)):
         if ep["reached"] and ep["reached"][-1] == len(demo) - 1:
             continue
         failed = [g for g in ep["chosen"] if g not in ep["reached"]]
@@ -40,6 +43,21 @@ def main() -> None:
         end = np.array(ep["block_path"][-1])
         x = frame[0]
         where = "before obstacle" if x < 0.12 else ("at obstacle" if x <= 0.20 else "after obstacle")
+        if where == "before obstacle":
+            path = np.array(ep["block_path"])[:, :2]
+            before.append(
+                {
+                    "demo": i,
+                    "frame": int(g),
+                    "chosen": ep["chosen"],
+                    "reached": ep["reached"],
+                    "frame_xy_m": frame[:2].round(4).tolist(),
+                    "block_start_xy_m": path[0].round(4).tolist(),
+                    "block_end_xy_m": path[-1].round(4).tolist(),
+                    "closest_cm": round(float(np.min(np.linalg.norm(path - frame[:2], axis=1))) * 100, 2),
+                    "block_moved_cm": round(float(np.linalg.norm(path[-1] - path[0])) * 100, 2),
+                }
+            )
         rows.append(
             {
                 "where": where,
@@ -62,10 +80,13 @@ def main() -> None:
         "xy_within_2cm_but_z_off": sum(r["xy_miss_m"] < 0.02 and r["z_miss_m"] > 0.005 for r in rows),
         "median_xy_miss_m": float(np.median([r["xy_miss_m"] for r in rows])) if rows else 0.0,
         "reach_rate_by_distance_m": res["reach_rate_by_distance_m"],
+        "failed_at_first_pick": sum(1 for r in before if not r["reached"]),
+        "before_obstacle_detail": before,
     }
-    print(json.dumps(summary, indent=2))
+    text = json.dumps(summary, indent=2)
+    print(text)
     if a.out:
-        Path(a.out).write_text(json.dumps(summary, indent=2))
+        Path(a.out).write_text(text + "\n")
 
 
 if __name__ == "__main__":
