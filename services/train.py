@@ -181,10 +181,29 @@ def _log_tail(path: Path, n: int = 30) -> str:
 
 
 def _ray_init(opts: DistributedOptions, run: _Run) -> None:
+    """Start (or join) Ray, keeping the caller's SIGTERM handler.
+
+    `ray.init` replaces the driver's SIGTERM handler (Python's and, through its C++ core, the
+    process's): a `docker stop` / `ray job stop` / `kill` would then end the driver on the spot and
+    leave the redis-server, learner and actors it started behind. The handler that was set
+    before (`sigterm_as_interrupt`'s, under the CLI) is put back once Ray is up.
+    """
     import ray
 
     if ray.is_initialized():
         return
+    main_thread = threading.current_thread() is threading.main_thread()
+    saved = signal.getsignal(signal.SIGTERM) if main_thread else None
+    try:
+        _ray_start(opts, run)
+    finally:
+        if main_thread and saved is not None:
+            signal.signal(signal.SIGTERM, saved)
+
+
+def _ray_start(opts: DistributedOptions, run: _Run) -> None:
+    import ray
+
     if opts.ray_address:
         ray.init(address=opts.ray_address, log_to_driver=False)
         return

@@ -549,6 +549,50 @@ def test_learner_kill9_resumes_from_checkpoint_then_ctrl_c_and_resume(tmp_path: 
             redis_after.stop()
 
 
+def session_alive(sid: int) -> list[int]:
+    """Pids of live (non-zombie) processes in session `sid`."""
+    pids = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            with contextlib.suppress(OSError, ProcessLookupError):
+                if os.getsid(int(d.name)) == sid and alive(int(d.name)):
+                    pids.append(int(d.name))
+    return pids
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(420)
+def test_sigterm_stops_the_driver_and_everything_it_started(tmp_path: Path) -> None:
+    """SIGTERM (`docker stop`, `ray job stop`, `kill`) to a running driver shuts it down as Ctrl-C
+    does: exit 130, the learner, the redis-server and Ray's processes gone. (`ray.init` replaces
+    the driver's SIGTERM handler with one that ends the process at once; the driver puts its own back.)"""
+    train, test = fake_demo_files(tmp_path)
+    cfg = fake_cfg(train, test, steps=15000, updates_per_episode=5, batch_size=32, checkpoint_every=200)
+    out = tmp_path / "run"
+    args = [*cfg_flags(cfg), "--out", str(out), "--actors", "1", "--no-evaluator", "--metrics-port", "0"]
+    args += ["--grpc-port", "0", "--env-factory", FAKE_ENV, "--no-progress"]
+    log = tmp_path / "driver.log"
+    proc = driver(args, base_env(), log)
+    try:
+        wait_for("a checkpoint", lambda: (out / "checkpoint" / "state.json").is_file(), 240, 0.5)
+        learner_pid = int((out / "learner.pid").read_text())
+        redis_pid = int((out / "redis" / "redis.pid").read_text())
+        os.kill(proc.pid, signal.SIGTERM)
+        try:
+            code = proc.wait(180)
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"the driver did not stop within 180 s of SIGTERM:\n{log.read_text()[-3000:]}")
+        assert code == 130, log.read_text()[-3000:]
+        assert not alive(learner_pid)
+        assert not alive(redis_pid)
+        # the redis-server runs in a session of its own; Ray's processes share the driver's
+        wait_for("Ray's processes to exit", lambda: not session_alive(proc.pid), 60, 0.5)
+        assert not (out / "final_eval.json").exists()
+    finally:
+        kill_group(proc)
+        kill_pid_files(out / "learner.pid", out / "redis" / "redis.pid")
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(420)
 def test_ray_job_submit_to_a_ray_head(tmp_path: Path) -> None:
