@@ -593,18 +593,13 @@ def test_sigterm_stops_the_driver_and_everything_it_started(tmp_path: Path) -> N
         kill_pid_files(out / "learner.pid", out / "redis" / "redis.pid")
 
 
-@pytest.mark.slow
-@pytest.mark.timeout(420)
-def test_ray_job_submit_to_a_ray_head(tmp_path: Path) -> None:
-    train, test = fake_demo_files(tmp_path)
-    cfg = fake_cfg(train, test, steps=300)
+@contextlib.contextmanager
+def ray_head(tmp_path: Path, env: dict[str, str], out: Path) -> Iterator[str]:
+    """A `ray start --head --block` with its dashboard (job API) on a free port; yields its address.
+    On exit the head's process group is stopped and the run in `out` cleaned up."""
     gcs, dash = free_port(), free_port()
-    ray_bin = str(Path(PY).parent / "ray")
-    env = base_env()
-    env.pop("PYTHONPATH")  # the job finds the code through its working_dir
-    env["PATH"] = f"{Path(PY).parent}{os.pathsep}{env.get('PATH', '')}"
     head = subprocess.Popen(
-        [ray_bin, "start", "--head", "--node-ip-address", "127.0.0.1", "--port", str(gcs), "--num-cpus", "2"]
+        [RAY_BIN, "start", "--head", "--node-ip-address", "127.0.0.1", "--port", str(gcs), "--num-cpus", "2"]
         + ["--include-dashboard", "true", "--dashboard-host", "127.0.0.1"]
         + ["--dashboard-port", str(dash), "--disable-usage-stats", "--block"]
         # its own agent ports: the defaults (52365, ...) may be held by another Ray on this host
@@ -616,26 +611,9 @@ def test_ray_job_submit_to_a_ray_head(tmp_path: Path) -> None:
         start_new_session=True,
     )
     address = f"http://127.0.0.1:{dash}"
-    out = tmp_path / "run"
     try:
         wait_for("the Ray dashboard", lambda: http_answers(f"{address}/api/version"), 180, 1.0)
-        excludes = [".venv", ".git", ".mypy_cache", ".ruff_cache", ".pytest_cache", "runs", "data", "bench/results"]
-        cmd = [ray_bin, "job", "submit", "--address", address, "--working-dir", str(ROOT)]
-        cmd += ["--runtime-env-json", json.dumps({"excludes": excludes}), "--", "python", "-m", "services.train"]
-        cmd += [*cfg_flags(cfg), "--out", str(out), "--ray-address", "auto", "--actors", "2", "--no-evaluator"]
-        cmd += ["--metrics-port", "0", "--grpc-port", "0", "--env-factory", FAKE_ENV, "--no-progress"]
-        for _ in range(10):  # the head's job agent comes up a little after the dashboard
-            done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
-            if done.returncode == 0 or "No available agent" not in done.stdout + done.stderr:
-                break
-            time.sleep(3)
-        assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
-        job_id = re.search(r"Job '(raysubmit_\w+)' succeeded", done.stdout + done.stderr)
-        assert job_id, done.stdout[-2000:]
-        from ray.job_submission import JobStatus, JobSubmissionClient
-
-        assert JobSubmissionClient(address).get_job_status(job_id.group(1)) == JobStatus.SUCCEEDED
-        assert json.loads((out / "final_eval.json").read_text())["num_demos"] == 3
+        yield address
     finally:
         kill_group(head, grace_s=20)
         kill_pid_files(out / "learner.pid", out / "redis" / "redis.pid")
@@ -643,6 +621,114 @@ def test_ray_job_submit_to_a_ray_head(tmp_path: Path) -> None:
         with contextlib.suppress(OSError):
             if current.read_text().strip().endswith(f":{gcs}"):
                 current.unlink()
+
+
+RAY_BIN = str(Path(PY).parent / "ray")
+JOB_EXCLUDES = [
+    ".venv",
+    ".git",
+    ".mypy_cache",
+    ".ruff_cache",
+    ".pytest_cache",
+    "runs",
+    "runs-v2",
+    "data",
+    "bench/results",
+]
+
+
+def job_env() -> dict[str, str]:
+    env = base_env()
+    env.pop("PYTHONPATH")  # the job finds the code through its working_dir
+    env["PATH"] = f"{Path(PY).parent}{os.pathsep}{env.get('PATH', '')}"
+    return env
+
+
+def submit(
+    address: str, env: dict[str, str], train_args: list[str], wait: bool = True
+) -> subprocess.CompletedProcess[str]:
+    """`ray job submit [--no-wait] -- python -m services.train TRAIN_ARGS` (retried while the head's
+    job agent is still coming up)."""
+    cmd = [RAY_BIN, "job", "submit", "--address", address, "--working-dir", str(ROOT)]
+    cmd += [] if wait else ["--no-wait"]
+    cmd += ["--runtime-env-json", json.dumps({"excludes": JOB_EXCLUDES}), "--", "python", "-m", "services.train"]
+    cmd += train_args
+    for _ in range(10):  # the head's job agent comes up a little after the dashboard
+        done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+        if done.returncode == 0 or "No available agent" not in done.stdout + done.stderr:
+            break
+        time.sleep(3)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    return done
+
+
+def job_args(cfg: TrainConfig, out: Path) -> list[str]:
+    args = [*cfg_flags(cfg), "--out", str(out), "--ray-address", "auto", "--actors", "2", "--no-evaluator"]
+    return args + ["--metrics-port", "0", "--grpc-port", "0", "--env-factory", FAKE_ENV, "--no-progress"]
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(420)
+def test_ray_job_submit_to_a_ray_head(tmp_path: Path) -> None:
+    train, test = fake_demo_files(tmp_path)
+    cfg = fake_cfg(train, test, steps=300)
+    env, out = job_env(), tmp_path / "run"
+    with ray_head(tmp_path, env, out) as address:
+        done = submit(address, env, job_args(cfg, out))
+        job_id = re.search(r"Job '(raysubmit_\w+)' succeeded", done.stdout + done.stderr)
+        assert job_id, done.stdout[-2000:]
+        from ray.job_submission import JobStatus, JobSubmissionClient
+
+        assert JobSubmissionClient(address).get_job_status(job_id.group(1)) == JobStatus.SUCCEEDED
+        assert json.loads((out / "final_eval.json").read_text())["num_demos"] == 3
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_ray_job_stop_then_resubmit_with_auto_resume(tmp_path: Path) -> None:
+    """`ray job stop` (SIGTERM to the job's processes, SIGKILL after Ray's 3 s default): the
+    learner checkpoints, the embedded redis-server flushes and exits, nothing is left running;
+    resubmitting with `--auto-resume` continues from the checkpoint with the replay rebuilt whole."""
+    from ray.job_submission import JobStatus, JobSubmissionClient
+
+    train, test = fake_demo_files(tmp_path)
+    cfg = fake_cfg(train, test, steps=15000, checkpoint_every=200)
+    env, out = job_env(), tmp_path / "run"
+    with ray_head(tmp_path, env, out) as address:
+        client = JobSubmissionClient(address)
+        done = submit(address, env, [*job_args(cfg, out), "--auto-resume"], wait=False)
+        job_id = re.search(r"raysubmit_\w+", done.stdout + done.stderr)
+        assert job_id, done.stdout[-2000:]
+
+        def state() -> dict[str, Any]:
+            return json.loads((out / "checkpoint" / "state.json").read_text())
+
+        wait_for("a checkpoint with 8 episodes", lambda: state()["replay_episodes"] >= 8, 300, 0.5)
+        learner_pid = int((out / "learner.pid").read_text())
+        redis_pid = int((out / "redis" / "redis.pid").read_text())
+        stop = subprocess.run(
+            [RAY_BIN, "job", "stop", "--address", address, job_id.group(0)],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert stop.returncode == 0, stop.stdout[-2000:] + stop.stderr[-2000:]
+        wait_for("the job to be stopped", lambda: client.get_job_status(job_id.group(0)) == JobStatus.STOPPED, 60)
+        wait_for("the learner to exit", lambda: not alive(learner_pid), 30)
+        wait_for("the redis-server to exit", lambda: not alive(redis_pid), 30)
+        stopped_at = state()
+        assert not (out / "final_eval.json").exists()
+
+        resume_steps = int(stopped_at["env_steps"]) + 1000
+        again = submit(address, env, [*job_args(cfg, out), "--auto-resume", "--steps", str(resume_steps)])
+        assert re.search(r"Job 'raysubmit_\w+' succeeded", again.stdout + again.stderr), again.stdout[-3000:]
+    lines = [json.loads(x) for x in (out / "resume.jsonl").read_text().splitlines()]
+    assert lines, "the resubmitted job did not resume"
+    assert lines[-1]["env_steps"] >= stopped_at["env_steps"]
+    assert lines[-1]["rebuilt_replay_episodes"] == lines[-1]["checkpoint_replay_episodes"] >= 8
+    assert json.loads((out / "run.json").read_text())["learner_env_steps"] >= resume_steps
+    assert json.loads((out / "final_eval.json").read_text())["num_demos"] == 3
 
 
 def test_cli_distributed_flags_parse() -> None:
