@@ -7,6 +7,9 @@ interleaved over several rounds, one torch thread; the figure that matters is th
 real / bare (target >= 0.8). Also measured, to show where the rest goes: the SAC step on sampled
 batches (sampling + HER cost) and a bare SAC step plus a bare meta double-DQN step on pre-made
 batches (the meta's own cost; the paper updates both networks 50 times per rollout).
+Then the same real update with `learner_threads = 2` (the meta step on a second thread beside the
+SAC step; the same numbers), against the bare SAC step on one thread and on two torch threads
+(the fair baseline for a learner given two cores).
 Writes bench/results/learner_speed.json.
 
     python bench/learner_speed.py [--updates 300] [--rounds 3]
@@ -30,8 +33,9 @@ from silo.replay import LowBatch, LowEpisode, MetaTransition
 OBS, ACT, T, W = 21, 2, 50, 5
 
 
-def filled_agent(episodes: int = 200) -> SiloAgent:
-    agent = SiloAgent(TrainConfig(meta="learned", updates_per_episode=1), OBS, ACT, T)
+def filled_agent(episodes: int = 200, learner_threads: int = 1) -> SiloAgent:
+    cfg = TrainConfig(meta="learned", updates_per_episode=1, learner_threads=learner_threads)
+    agent = SiloAgent(cfg, OBS, ACT, T)
     rng = np.random.default_rng(0)
     for _ in range(episodes):
         obs = rng.normal(size=(T + 1, OBS)).astype(np.float32)
@@ -85,14 +89,28 @@ def main() -> None:
         agent.low.update(bare_batch)
         agent.learned_meta.update(meta_batch)
 
-    real_rates, bare_rates, sac_only_rates, both_rates = [], [], [], []
+    threaded = filled_agent(learner_threads=2)
+
+    def bare_two_torch_threads() -> float:
+        torch.set_num_threads(2)
+        try:
+            return rate(lambda: agent.low.update(bare_batch), args.updates)
+        finally:
+            torch.set_num_threads(1)
+
+    real_rates, bare_rates, sac_only_rates, both_rates, thr_rates, bare2_rates = [], [], [], [], [], []
     rate(lambda: agent.update(1), 20)  # warm up
+    rate(lambda: threaded.update(1), 20)
     for _ in range(args.rounds):
         real_rates.append(rate(lambda: agent.update(1), args.updates))
         bare_rates.append(rate(lambda: agent.low.update(bare_batch), args.updates))
         sac_only_rates.append(rate(lambda: agent.low.update(agent.low_replay.sample(256, 0.8, rng)), args.updates))
         both_rates.append(rate(bare_both, args.updates))
-    real, bare, sac_sampled, both = (statistics.median(x) for x in (real_rates, bare_rates, sac_only_rates, both_rates))
+        thr_rates.append(rate(lambda: threaded.update(1), args.updates))
+        bare2_rates.append(bare_two_torch_threads())
+    med = statistics.median
+    real, bare, sac_sampled, both = (med(x) for x in (real_rates, bare_rates, sac_only_rates, both_rates))
+    thr, bare2 = med(thr_rates), med(bare2_rates)
     result = {
         "real_updates_per_s": round(real, 1),
         "bare_sac_updates_per_s": round(bare, 1),
@@ -101,6 +119,10 @@ def main() -> None:
         "ratio_sampled_sac_over_bare": round(sac_sampled / bare, 3),
         "bare_sac_plus_meta_updates_per_s": round(both, 1),
         "ratio_real_over_bare_sac_plus_meta": round(real / both, 3),
+        "real_learner_threads_2_updates_per_s": round(thr, 1),
+        "bare_sac_torch_threads_2_updates_per_s": round(bare2, 1),
+        "ratio_real_learner_threads_2_over_bare": round(thr / bare, 3),
+        "ratio_real_learner_threads_2_over_bare_torch_threads_2": round(thr / bare2, 3),
         "target_ratio": 0.8,
         "batch_size": 256,
         "hidden": 128,

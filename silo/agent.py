@@ -7,6 +7,7 @@ per-rollout gradient steps, and flat state dicts for checkpoints and weight serv
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -52,6 +53,7 @@ class SiloAgent:
         self.episodes = 0
         self.env_steps = 0
         self.updates = 0
+        self._meta_thread: ThreadPoolExecutor | None = None
 
     @classmethod
     def for_env(cls, cfg: TrainConfig, env: Any) -> SiloAgent:
@@ -96,13 +98,28 @@ class SiloAgent:
         return self.episodes >= self.cfg.warmup_episodes
 
     def update(self, steps: int | None = None) -> dict[str, float]:
-        """`updates_per_episode` gradient steps of each learner; returns the last diagnostics."""
+        """`updates_per_episode` gradient steps of each learner; returns the last diagnostics.
+
+        With `learner_threads = 2` each step's meta update runs on a second thread while the SAC
+        update runs on this one. The results are the same as with one thread: both batches are
+        drawn here in the same order, the two updates share no tensors, and only the SAC update
+        draws from torch's random generator.
+        """
         stats: dict[str, float] = {}
+        learned = self.cfg.meta == "learned"
         for _ in range(self.cfg.updates_per_episode if steps is None else steps):
             batch = self.low_replay.sample(self.cfg.batch_size, self.cfg.her_p, self.rng)
-            stats.update(self.low.update(batch))
-            if self.cfg.meta == "learned":
-                stats.update(self.learned_meta.update(self.meta_replay.sample(self.cfg.batch_size, self.rng)))
+            if learned and self.cfg.learner_threads > 1:
+                meta_batch = self.meta_replay.sample(self.cfg.batch_size, self.rng)
+                if self._meta_thread is None:
+                    self._meta_thread = ThreadPoolExecutor(1, thread_name_prefix="silo-meta-update")
+                meta_stats = self._meta_thread.submit(self.learned_meta.update, meta_batch)
+                stats.update(self.low.update(batch))
+                stats.update(meta_stats.result())
+            else:
+                stats.update(self.low.update(batch))
+                if learned:
+                    stats.update(self.learned_meta.update(self.meta_replay.sample(self.cfg.batch_size, self.rng)))
             self.updates += 1
         return stats
 

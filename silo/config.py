@@ -82,6 +82,9 @@ class TrainConfig:
     """Environment steps between checkpoints."""
     torch_threads: int = 1
     """torch.set_num_threads for this process."""
+    learner_threads: int = 1
+    """Threads of each gradient step: 1 runs the SAC step then the meta double-DQN step; 2 runs the
+    meta step on a second thread beside the SAC step (the same numbers, sooner where a core is free)."""
     embedding: str = "state"
     """Sub-goal embedding phi: state (the block's true xyz) or position-predictor (a CNN's xyz from
     rendered frames, paper App. B.4; see `silo embeddings`)."""
@@ -112,6 +115,7 @@ class TrainConfig:
             (self.eval_num > 0, "eval_num must be > 0"),
             (self.checkpoint_every > 0, "checkpoint_every must be > 0"),
             (self.torch_threads > 0, "torch_threads must be > 0"),
+            (self.learner_threads in (1, 2), "learner_threads must be 1 or 2"),
             (self.embedding in EMBEDDING_CHOICES, f"embedding must be one of {EMBEDDING_CHOICES}"),
             (
                 self.embedding != "position-predictor" or bool(self.embedding_weights),
