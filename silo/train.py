@@ -5,15 +5,24 @@ Loop: pick a training demonstration, run Algorithm 1 (`rollout`), store the epis
 every `eval_every` env steps and checkpoint every `checkpoint_every` steps and at the end.
 `--resume` restores the last checkpoint (weights, optimisers, replays, RNGs, counters) and
 continues exactly as an uninterrupted run would.
+
+Ctrl-C or SIGTERM (a job scheduler, `docker stop`, `kill`) stops the run at the end of the
+current episode and its updates, checkpoints there and raises `TrainingInterrupted`, so
+`--resume` goes on as if nothing had happened; a second signal aborts at once (the last
+periodic checkpoint stays).
 """
 
 from __future__ import annotations
 
 import csv
 import json
+import signal
+import sys
+import threading
 import time
 from collections import deque
 from pathlib import Path
+from types import FrameType
 from typing import Any
 
 import numpy as np
@@ -54,6 +63,40 @@ class MetricsLog:
         self.tb.close()
 
 
+class TrainingInterrupted(KeyboardInterrupt):
+    """A run stopped by a signal after checkpointing at an episode boundary."""
+
+
+class _StopRequest:
+    """SIGINT / SIGTERM handlers for the duration of a run (main thread only).
+
+    The first signal sets `requested` (the loop checkpoints and stops at the episode's end); a
+    second raises KeyboardInterrupt on the spot. The previous handlers are put back on exit.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.requested: str | None = None
+        self._saved: dict[int, Any] = {}
+
+    def _on_signal(self, signum: int, _frame: FrameType | None) -> None:
+        if self.requested is not None:
+            raise KeyboardInterrupt
+        self.requested = signal.Signals(signum).name
+        print(f"{self.requested}: stopping after this episode (again to abort)", file=sys.stderr, flush=True)
+
+    def __enter__(self) -> _StopRequest:
+        if threading.current_thread() is threading.main_thread():
+            for sig in self.SIGNALS:
+                self._saved[sig] = signal.signal(sig, self._on_signal)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, handler in self._saved.items():
+            signal.signal(sig, handler)
+
+
 def train(
     cfg: TrainConfig,
     out: Path,
@@ -66,8 +109,23 @@ def train(
     """Train until `cfg.steps` env steps; returns the final held-out evaluation.
 
     `env` and the demo position arrays default to `cfg.task` and the config's demo files; tests
-    pass a fake env and fake demos instead.
+    pass a fake env and fake demos instead. Raises `TrainingInterrupted` (a KeyboardInterrupt)
+    after checkpointing when SIGINT / SIGTERM asks the run to stop.
     """
+    with _StopRequest() as stop:
+        return _train(cfg, out, resume, progress, env, train_demos, eval_demos, stop)
+
+
+def _train(
+    cfg: TrainConfig,
+    out: Path,
+    resume: bool,
+    progress: bool,
+    env: Any,
+    train_demos: list[np.ndarray] | None,
+    eval_demos: list[np.ndarray] | None,
+    stop: _StopRequest,
+) -> dict[str, Any]:
     torch.set_num_threads(cfg.torch_threads)
     if train_demos is None or eval_demos is None:
         from silo.demos.format import load_demos
@@ -155,6 +213,15 @@ def train(
         if agent.env_steps >= next_ckpt:
             next_ckpt += cfg.checkpoint_every
             save_checkpoint(agent, ckpt)
+        if stop.requested is not None and agent.env_steps < cfg.steps:
+            save_checkpoint(agent, ckpt)
+            bar.close()
+            log.close()
+            env.close()
+            raise TrainingInterrupted(
+                f"{stop.requested}: checkpointed at {agent.env_steps} env steps in {ckpt}; "
+                f"continue with `silo train --out {out} --resume`"
+            )
     bar.close()
     final = run_eval(len(eval_demos))
     save_checkpoint(agent, ckpt)
