@@ -1,8 +1,15 @@
-"""Checkpoint/resume equivalence: stopping and resuming gives the uninterrupted run's weights."""
+"""Checkpoint/resume equivalence: stopping and resuming gives the uninterrupted run's weights,
+also when the stop is a SIGTERM / Ctrl-C to a running `train` (it checkpoints at the episode's end
+and exits 130)."""
 
 from __future__ import annotations
 
 import dataclasses
+import json
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -12,6 +19,8 @@ from safetensors.torch import load_file
 from silo.config import TrainConfig
 from silo.testing.fakes import PointReachEnv, point_demos
 from silo.train import train
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _cfg(steps: int) -> TrainConfig:
@@ -65,3 +74,56 @@ def test_bad_config_value_names_the_field() -> None:
         TrainConfig.from_dict({"nope": 1})
     with pytest.raises(ValueError, match="'lr'"):
         TrainConfig.from_dict({"lr": "fast"})
+
+
+SIGNAL_CFG = _cfg(10**7)  # the steps are never reached: the signal stops the run
+SCRIPT = """
+import json, sys
+from pathlib import Path
+from silo.config import TrainConfig
+from silo.testing.fakes import PointReachEnv, point_demos
+from silo.train import train
+cfg = TrainConfig.from_dict(json.loads(sys.argv[2]))
+try:
+    train(cfg, Path(sys.argv[1]), progress=False, env=PointReachEnv(),
+          train_demos=point_demos(5, 0), eval_demos=point_demos(3, 1))
+except KeyboardInterrupt as exc:
+    print(f"interrupted: {exc}", file=sys.stderr)
+    sys.exit(130)
+"""
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_signal_checkpoints_and_resume_matches_an_unstopped_run(tmp_path: Path, sig: signal.Signals) -> None:
+    out = tmp_path / "stopped"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", SCRIPT, str(out), json.dumps(SIGNAL_CFG.to_dict())],
+        cwd=ROOT,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "metrics.csv").exists():  # past the first evaluation (400 env steps)
+            assert proc.poll() is None, proc.communicate()[1]
+            assert time.monotonic() < deadline, "the run wrote no evaluation in 120 s"
+            time.sleep(0.1)
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err
+    assert "--resume" in err
+    state = json.loads((out / "checkpoint" / "state.json").read_text())
+    stopped_at = int(state["env_steps"])
+    assert stopped_at >= 400
+    assert not (out / "final_eval.json").exists()
+
+    final = stopped_at + 300
+    _run(dataclasses.replace(SIGNAL_CFG, steps=final), out, resume=True)
+    _run(dataclasses.replace(SIGNAL_CFG, steps=final), tmp_path / "straight")
+    a = load_file(str(tmp_path / "straight" / "checkpoint" / "weights.safetensors"))
+    b = load_file(str(out / "checkpoint" / "weights.safetensors"))
+    assert a.keys() == b.keys()
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
