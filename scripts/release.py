@@ -41,6 +41,9 @@ def main() -> None:
         f"--steps {cfg.steps} --out {run}",
         "evaluate": f"silo eval --checkpoint {dest} --demos data/{cfg.task}-test.h5 --json",
     }
+    resumes = run / "resume.jsonl"
+    if resumes.is_file():  # say where the run was resumed: `recreate` runs it through in one go
+        info["resumed_at_env_steps"] = [json.loads(x)["env_steps"] for x in resumes.read_text().splitlines() if x]
     save_release(agent, dest, info)
     print(json.dumps(info, indent=2))
 

@@ -404,6 +404,7 @@ def run_distributed(
     from silo.checkpoint import read_config
 
     opts = opts or DistributedOptions()
+    start_env_steps = 0  # where this driver's run starts counting env steps (a resume: the checkpoint's)
     if opts.actors < 1:
         raise ValueError(f"--actors must be >= 1, got {opts.actors}")
     out = Path(out).resolve()
@@ -412,6 +413,8 @@ def run_distributed(
         if not (ckpt / "config.json").is_file():
             raise FileNotFoundError(f"{out} holds no checkpoint to resume")
         cfg = dataclasses.replace(read_config(ckpt), steps=cfg.steps)
+        with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
+            start_env_steps = int(json.loads((ckpt / "state.json").read_text())["env_steps"])
     elif ckpt.exists():
         raise FileExistsError(f"{out} already holds a run; pass --resume to continue it or pick another --out")
     out.mkdir(parents=True, exist_ok=True)
@@ -603,7 +606,9 @@ def run_distributed(
             "learner_episodes": int(progress.get("episodes", 0)),
             "learner_updates": int(progress.get("updates", 0)),
             "actor_env_steps": int(sum(i.get("env_steps", 0) for i in infos)),
-            "env_steps_per_s": round(float(progress.get("env_steps", 0)) / max(wall, 1e-9), 2),
+            "start_env_steps": start_env_steps,
+            # this driver's own steps: a resumed run's earlier steps took another driver's wall time
+            "env_steps_per_s": round((float(progress.get("env_steps", 0)) - start_env_steps) / max(wall, 1e-9), 2),
         }
         endpoints = _write_targets(out, run.ctl, replay_addr, opts.prometheus_sd)
         (out / "run.json").write_text(

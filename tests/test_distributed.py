@@ -536,6 +536,7 @@ def test_learner_kill9_resumes_from_checkpoint_then_ctrl_c_and_resume(tmp_path: 
     assert final["num_demos"] == 3
     run = json.loads((out / "run.json").read_text())
     assert run["learner_env_steps"] >= resume_steps
+    assert 0 < run["start_env_steps"] < run["learner_env_steps"]  # the resume's rate counts its own steps only
     assert all(a["start_seq"] > 0 for a in run["actors"])  # the second run's actors continued their seqs
     # every acknowledged episode of both runs is in the (restarted) Redis exactly once
     try:
