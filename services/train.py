@@ -192,34 +192,27 @@ def _ray_init(opts: DistributedOptions, run: _Run) -> None:
 
     if ray.is_initialized():
         return
-    main_thread = threading.current_thread() is threading.main_thread()
-    saved = signal.getsignal(signal.SIGTERM) if main_thread else None
+    saved = signal.getsignal(signal.SIGTERM) if threading.current_thread() is threading.main_thread() else None
     try:
-        _ray_start(opts, run)
+        if opts.ray_address:
+            ray.init(address=opts.ray_address, log_to_driver=False)
+            return
+        # local Ray: workers must import `silo` and `services` from this checkout
+        path = os.environ.get("PYTHONPATH", "")
+        if str(ROOT) not in path.split(os.pathsep):
+            os.environ["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), path) if p)
+        ray.init(
+            address="local",  # a new local instance, never a cluster some earlier `ray start` left behind
+            num_cpus=max(os.cpu_count() or 1, opts.actors + int(opts.evaluator)),
+            include_dashboard=False,
+            log_to_driver=False,
+            configure_logging=False,
+            _node_ip_address="127.0.0.1",  # the embedded default stays on loopback
+        )
+        run.started_ray = True
     finally:
-        if main_thread and saved is not None:
+        if saved is not None:  # None: off the main thread, or a handler not set from Python
             signal.signal(signal.SIGTERM, saved)
-
-
-def _ray_start(opts: DistributedOptions, run: _Run) -> None:
-    import ray
-
-    if opts.ray_address:
-        ray.init(address=opts.ray_address, log_to_driver=False)
-        return
-    # local Ray: workers must import `silo` and `services` from this checkout
-    path = os.environ.get("PYTHONPATH", "")
-    if str(ROOT) not in path.split(os.pathsep):
-        os.environ["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), path) if p)
-    ray.init(
-        address="local",  # a new local instance, never a cluster some earlier `ray start` left behind
-        num_cpus=max(os.cpu_count() or 1, opts.actors + int(opts.evaluator)),
-        include_dashboard=False,
-        log_to_driver=False,
-        configure_logging=False,
-        _node_ip_address="127.0.0.1",  # the embedded default stays on loopback
-    )
-    run.started_ray = True
 
 
 def _advertise_host(opts: DistributedOptions) -> str:

@@ -8,8 +8,8 @@ continues exactly as an uninterrupted run would.
 
 Ctrl-C or SIGTERM (a job scheduler, `docker stop`, `kill`) stops the run at the end of the
 current episode and its updates, checkpoints there and raises `TrainingInterrupted`, so
-`--resume` goes on as if nothing had happened; a second signal aborts at once (the last
-periodic checkpoint stays).
+`--resume` goes on as if nothing had happened; a second signal, or one during the final
+evaluation, aborts at once (the last checkpoint stays).
 """
 
 from __future__ import annotations
@@ -112,20 +112,6 @@ def train(
     pass a fake env and fake demos instead. Raises `TrainingInterrupted` (a KeyboardInterrupt)
     after checkpointing when SIGINT / SIGTERM asks the run to stop.
     """
-    with _StopRequest() as stop:
-        return _train(cfg, out, resume, progress, env, train_demos, eval_demos, stop)
-
-
-def _train(
-    cfg: TrainConfig,
-    out: Path,
-    resume: bool,
-    progress: bool,
-    env: Any,
-    train_demos: list[np.ndarray] | None,
-    eval_demos: list[np.ndarray] | None,
-    stop: _StopRequest,
-) -> dict[str, Any]:
     torch.set_num_threads(cfg.torch_threads)
     if train_demos is None or eval_demos is None:
         from silo.demos.format import load_demos
@@ -182,50 +168,51 @@ def _train(
         )
         return result
 
-    while agent.env_steps < cfg.steps:
-        demo = train_demos[int(agent.rng.integers(len(train_demos)))]
-        res = rollout(
-            env,
-            demo,
-            agent.meta,
-            agent.low,
-            window_size=cfg.meta_window,
-            threshold_m=cfg.threshold_m,
-            greedy=False,
-            rng=agent.rng,
-            seed=int(agent.rng.integers(2**31)),
-            random_actions=agent.exploring(),
-        )
-        agent.observe(res)
-        recent.append((len(res.chosen), res.subgoals_reached, res.success))
-        if agent.ready():
-            stats = agent.update()
-        bar.update(res.env_steps)
-        if agent.episodes % 10 == 0:
-            sub = np.mean([r[1] / max(r[0], 1) for r in recent])
-            bar.set_postfix(sub_ok=f"{sub:.2f}", ok=f"{np.mean([r[2] for r in recent]):.2f}")
-            log.scalars(
-                agent.env_steps, {**stats, "rollout/subgoal_success": float(sub), "rollout/episodes": agent.episodes}
+    with _StopRequest() as stop:  # a signal ends the loop at an episode boundary
+        while agent.env_steps < cfg.steps and stop.requested is None:
+            demo = train_demos[int(agent.rng.integers(len(train_demos)))]
+            res = rollout(
+                env,
+                demo,
+                agent.meta,
+                agent.low,
+                window_size=cfg.meta_window,
+                threshold_m=cfg.threshold_m,
+                greedy=False,
+                rng=agent.rng,
+                seed=int(agent.rng.integers(2**31)),
+                random_actions=agent.exploring(),
             )
-        if agent.env_steps >= next_eval:
-            next_eval += cfg.eval_every
-            run_eval(cfg.eval_num)
-        if agent.env_steps >= next_ckpt:
-            next_ckpt += cfg.checkpoint_every
+            agent.observe(res)
+            recent.append((len(res.chosen), res.subgoals_reached, res.success))
+            if agent.ready():
+                stats = agent.update()
+            bar.update(res.env_steps)
+            if agent.episodes % 10 == 0:
+                sub = np.mean([r[1] / max(r[0], 1) for r in recent])
+                bar.set_postfix(sub_ok=f"{sub:.2f}", ok=f"{np.mean([r[2] for r in recent]):.2f}")
+                log.scalars(
+                    agent.env_steps,
+                    {**stats, "rollout/subgoal_success": float(sub), "rollout/episodes": agent.episodes},
+                )
+            if agent.env_steps >= next_eval:
+                next_eval += cfg.eval_every
+                run_eval(cfg.eval_num)
+            if agent.env_steps >= next_ckpt:
+                next_ckpt += cfg.checkpoint_every
+                save_checkpoint(agent, ckpt)
+    bar.close()
+    try:
+        if agent.env_steps < cfg.steps:  # stopped by a signal
             save_checkpoint(agent, ckpt)
-        if stop.requested is not None and agent.env_steps < cfg.steps:
-            save_checkpoint(agent, ckpt)
-            bar.close()
-            log.close()
-            env.close()
             raise TrainingInterrupted(
                 f"{stop.requested}: checkpointed at {agent.env_steps} env steps in {ckpt}; "
                 f"continue with `silo train --out {out} --resume`"
             )
-    bar.close()
-    final = run_eval(len(eval_demos))
-    save_checkpoint(agent, ckpt)
-    (out / "final_eval.json").write_text(json.dumps(final, indent=2))
-    log.close()
-    env.close()
+        final = run_eval(len(eval_demos))
+        save_checkpoint(agent, ckpt)
+        (out / "final_eval.json").write_text(json.dumps(final, indent=2))
+    finally:
+        log.close()
+        env.close()
     return final
