@@ -10,6 +10,10 @@ batches (the meta's own cost; the paper updates both networks 50 times per rollo
 Then the same real update with `learner_threads = 2` (the meta step on a second thread beside the
 SAC step; the same numbers), against the bare SAC step on one thread and on two torch threads
 (the fair baseline for a learner given two cores).
+Last, the matrix-multiply FLOPs of one SAC step and one meta step (counted by torch's
+`FlopCounterMode`, forward and backward): at these sizes most of both steps is matmul, so
+sac / (sac + meta) is the ratio the real update could reach if it ran its matmuls as fast as the
+bare SAC step does and everything else were free (a ceiling for the one-thread ratio).
 Writes bench/results/learner_speed.json.
 
     python bench/learner_speed.py [--updates 300] [--rounds 3]
@@ -21,10 +25,12 @@ import argparse
 import json
 import statistics
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 
 from silo.agent import SiloAgent
 from silo.config import TrainConfig
@@ -57,6 +63,13 @@ def rate(fn, n: int) -> float:
     for _ in range(n):
         fn()
     return n / (time.perf_counter() - start)
+
+
+def matmul_flops(fn: Callable[[], object]) -> int:
+    """Matrix-multiply FLOPs of one call of `fn` (forward and backward), counted by torch."""
+    with FlopCounterMode(display=False) as counter:
+        fn()
+    return int(counter.get_total_flops())
 
 
 def main() -> None:
@@ -111,6 +124,10 @@ def main() -> None:
     med = statistics.median
     real, bare, sac_sampled, both = (med(x) for x in (real_rates, bare_rates, sac_only_rates, both_rates))
     thr, bare2 = med(thr_rates), med(bare2_rates)
+    sac_flops = matmul_flops(lambda: agent.low.update(bare_batch))
+    meta_flops = matmul_flops(lambda: agent.learned_meta.update(meta_batch))
+    ceiling = sac_flops / (sac_flops + meta_flops)
+    live = (meta_batch["next_mask"].sum(-1) > 0) & (meta_batch["done"] == 0)  # rows whose next window is evaluated
     result = {
         "real_updates_per_s": round(real, 1),
         "bare_sac_updates_per_s": round(bare, 1),
@@ -123,6 +140,11 @@ def main() -> None:
         "bare_sac_torch_threads_2_updates_per_s": round(bare2, 1),
         "ratio_real_learner_threads_2_over_bare": round(thr / bare, 3),
         "ratio_real_learner_threads_2_over_bare_torch_threads_2": round(thr / bare2, 3),
+        "sac_step_mflop": round(sac_flops / 1e6, 1),
+        "meta_step_mflop": round(meta_flops / 1e6, 1),
+        "matmul_flop_ceiling_ratio": round(ceiling, 3),
+        "ratio_real_over_ceiling": round(real / bare / ceiling, 3),
+        "meta_rows_with_next_window": round(float(live.mean()), 3),
         "target_ratio": 0.8,
         "batch_size": 256,
         "hidden": 128,
