@@ -66,5 +66,7 @@ def run_eval(
         checkpoint=str(checkpoint),
         demos=str(demos_file),
         demos_frames_sha256=frames_digest(demo_list),
+        embedding=cfg.embedding,  # what the sub-goal checks were made on
+        embedding_weights=cfg.embedding_weights or None,
     )
     return result

@@ -105,6 +105,7 @@ def test_train_resume_and_eval(tmp_path: Path, demo_files: tuple[Path, Path]) ->
     assert result["num_demos"] == 2 and set(result) >= {"success_rate", "coverage", "task", "meta"}
     assert result["demos"] == str(test)
     assert result["demos_frames_sha256"] == frames_digest(load_demos(test)[:2])  # the demos evaluated
+    assert (result["embedding"], result["embedding_weights"]) == ("state", None)  # what the checks used
 
 
 def test_bad_inputs_give_clear_errors(tmp_path: Path, demo_files: tuple[Path, Path]) -> None:
