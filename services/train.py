@@ -394,7 +394,7 @@ def run_distributed(
     ensure_generated_code()
     from services.actor import remote_worker_class
     from services.evaluator import remote_evaluator_class
-    from silo.checkpoint import read_config
+    from silo.checkpoint import read_config, read_state
 
     opts = opts or DistributedOptions()
     start_env_steps = 0  # where this driver's run starts counting env steps (a resume: the checkpoint's)
@@ -406,8 +406,7 @@ def run_distributed(
         if not (ckpt / "config.json").is_file():
             raise FileNotFoundError(f"{out} holds no checkpoint to resume")
         cfg = dataclasses.replace(read_config(ckpt), steps=cfg.steps)
-        with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
-            start_env_steps = int(json.loads((ckpt / "state.json").read_text())["env_steps"])
+        start_env_steps = int(read_state(ckpt)["env_steps"])
     elif ckpt.exists():
         raise FileExistsError(f"{out} already holds a run; pass --resume to continue it or pick another --out")
     out.mkdir(parents=True, exist_ok=True)

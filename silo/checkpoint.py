@@ -91,6 +91,17 @@ def read_config(path: Path) -> TrainConfig:
         raise CheckpointError(cfg_path, f"bad config: {exc}") from exc
 
 
+def read_state(path: Path) -> dict[str, Any]:
+    """A checkpoint's `state.json` (counters and RNG state); `CheckpointError` names a bad one."""
+    state_path = path / "state.json"
+    try:
+        state: dict[str, Any] = json.loads(state_path.read_text())
+        int(state["env_steps"])  # a list, a string or a missing count fails here, not mid-resume
+    except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+        raise CheckpointError(state_path, f"unreadable counters: {exc!r}") from exc
+    return state
+
+
 def load_weights(agent: SiloAgent, path: Path) -> None:
     """Load full or inference-only weights into `agent` (the missing training parts stay as built)."""
     try:
@@ -112,6 +123,6 @@ def load_checkpoint(agent: SiloAgent, path: Path) -> dict[str, Any]:
         arrays = {k: z[k] for k in z.files}
     agent.low_replay.load_state({k[4:]: v for k, v in arrays.items() if k.startswith("low.")})
     agent.meta_replay.load_state({k[5:]: v for k, v in arrays.items() if k.startswith("meta.")})
-    state: dict[str, Any] = json.loads((path / "state.json").read_text())
+    state = read_state(path)
     agent.load_counters(state)
     return state

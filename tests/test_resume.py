@@ -16,6 +16,7 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
+from silo.checkpoint import CheckpointError
 from silo.config import TrainConfig
 from silo.testing.fakes import PointReachEnv, point_demos
 from silo.train import train
@@ -65,6 +66,18 @@ def test_refuses_to_overwrite_a_run_without_resume(tmp_path: Path) -> None:
     _run(_cfg(100), tmp_path)
     with pytest.raises(FileExistsError, match="--resume"):
         _run(_cfg(100), tmp_path)
+
+
+@pytest.mark.parametrize("bad", ["{not json", "[1, 2]", '{"episodes": 3}'])
+def test_corrupt_counters_name_the_file_and_keep_the_checkpoint(tmp_path: Path, bad: str) -> None:
+    _run(_cfg(100), tmp_path)
+    state = tmp_path / "checkpoint" / "state.json"
+    state.write_text(bad)
+    weights = (tmp_path / "checkpoint" / "weights.safetensors").read_bytes()
+    with pytest.raises(CheckpointError, match=r"state\.json: unreadable counters"):
+        _run(_cfg(200), tmp_path, resume=True)
+    assert state.read_text() == bad  # nothing overwritten
+    assert (tmp_path / "checkpoint" / "weights.safetensors").read_bytes() == weights
 
 
 def test_bad_config_value_names_the_field() -> None:
