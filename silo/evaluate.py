@@ -1,7 +1,9 @@
 """Held-out evaluation (paper Table 1): success rate and coverage with greedy policies.
 
 success = the block reached the demonstration's final frame; coverage = the fraction of the
-demonstration's frames reached. Both are averaged over demonstrations. Each demonstration i
+demonstration's frames reached. Both are averaged over demonstrations. When the sub-goal checks
+use a learned embedding (the position predictor), the same figures counted only where the true
+block position agreed are added under `true_position_check`. Each demonstration i
 is run from env seed `EVAL_SEED_BASE + i`, so every evaluation of every checkpoint sees the same
 start states.
 """
@@ -68,9 +70,30 @@ def summarize(results: Sequence[RolloutResult], keep_paths: bool = False) -> dic
         "mean_skip": float(np.mean([np.mean(np.diff([-1, *r.chosen])) for r in results])),
         "reach_rate_by_distance_m": bins,
     }
+    if any(r.embedding_checked for r in results):
+        out["true_position_check"] = true_position_check(results)
     if keep_paths:
         out["episodes"] = [
             {"chosen": r.chosen, "reached": r.reached, "success": r.success, "block_path": r.low.achieved.tolist()}
             for r in results
         ]
     return out
+
+
+def true_position_check(results: Sequence[RolloutResult]) -> dict[str, Any]:
+    """How far the true block position agrees with a learned embedding's "reached".
+
+    `success_rate` / `coverage`: as in `summarize`, counting a reached frame only if the true
+    position was also within the threshold when the embedding said reached; `reached_confirmed`:
+    the share of reached sub-goals so confirmed; `true_distance_m_mean` / `_p90`: the true
+    position's distance (metres) to the sub-goal at those moments.
+    """
+    true = np.concatenate([np.asarray(r.true_distance_m, dtype=np.float64) for r in results])
+    confirmed = np.concatenate([np.asarray(r.reached_confirmed, dtype=bool) for r in results])
+    return {
+        "success_rate": float(np.mean([r.confirmed_success for r in results])),
+        "coverage": float(np.mean([r.confirmed_coverage for r in results])),
+        "reached_confirmed": float(confirmed.mean()) if confirmed.size else 0.0,
+        "true_distance_m_mean": float(true.mean()) if true.size else 0.0,
+        "true_distance_m_p90": float(np.percentile(true, 90)) if true.size else 0.0,
+    }

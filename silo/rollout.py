@@ -36,6 +36,14 @@ class RolloutResult:
     env_steps: int = 0
     goal_distance_m: list[float] = field(default_factory=list)
     """Per chosen sub-goal: distance from the block to it when it was picked."""
+    true_distance_m: list[float] = field(default_factory=list)
+    """Per reached sub-goal: the *true* block position's distance to it when the embedding said
+    reached (`info["true_achieved_goal"]`, set by a learned embedding such as the position
+    predictor; the embedding's own distance when the env has no such key)."""
+    reached_confirmed: list[bool] = field(default_factory=list)
+    """Per reached sub-goal: whether the true position was also within the threshold."""
+    embedding_checked: bool = False
+    """The env reported `true_achieved_goal`: sub-goal checks were made on a learned embedding."""
 
     @property
     def success(self) -> bool:
@@ -51,9 +59,24 @@ class RolloutResult:
     def subgoals_reached(self) -> int:
         return len(self.reached)
 
+    @property
+    def confirmed_success(self) -> bool:
+        """Succeeded and the true position was within the threshold of the final frame too."""
+        return self.success and self.reached_confirmed[-1]
+
+    @property
+    def confirmed_coverage(self) -> float:
+        """Fraction of demonstration frames reached by the true position's check as well."""
+        return sum(self.reached_confirmed) / self.num_frames
+
 
 def _distance(env_info: dict[str, Any], goal: np.ndarray) -> float:
     return float(np.linalg.norm(np.asarray(env_info["achieved_goal"]) - goal))
+
+
+def _true_distance(env_info: dict[str, Any], goal: np.ndarray) -> float:
+    true = env_info.get("true_achieved_goal", env_info["achieved_goal"])
+    return float(np.linalg.norm(np.asarray(true) - goal))
 
 
 def rollout(
@@ -107,6 +130,10 @@ def rollout(
             over = bool(terminated or truncated)
         if reached:
             result.reached.append(g)
+            true_m = _true_distance(info, goal)
+            result.true_distance_m.append(true_m)
+            result.reached_confirmed.append(true_m < threshold_m)
+            result.embedding_checked = result.embedding_checked or "true_achieved_goal" in info
             last = g
         over = over or not reached or g == num_frames - 1
         next_cands, next_mask = window(demo, last, window_size)
