@@ -77,6 +77,12 @@ def cmd_eval(args: argparse.Namespace) -> int:
             f"success_rate {result['success_rate']:.3f}  coverage {result['coverage']:.3f}  "
             f"({result['num_demos']} demonstrations)"
         )
+        check = result.get("true_position_check")
+        if check is not None:  # sub-goals were checked on a learned embedding
+            print(
+                f"where the true position agreed: success_rate {check['success_rate']:.3f}  "
+                f"coverage {check['coverage']:.3f}  ({check['reached_confirmed']:.0%} of 'reached' confirmed)"
+            )
     return 0
 
 

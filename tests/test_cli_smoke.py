@@ -106,6 +106,11 @@ def test_train_resume_and_eval(tmp_path: Path, demo_files: tuple[Path, Path]) ->
     assert result["demos"] == str(test)
     assert result["demos_frames_sha256"] == frames_digest(load_demos(test)[:2])  # the demos evaluated
     assert (result["embedding"], result["embedding_weights"]) == ("state", None)  # what the checks used
+    assert "true_position_check" not in result  # only for a learned embedding
+
+    r = silo("eval", "--checkpoint", str(out), "--demos", str(test), "--num", "2")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.startswith(f"success_rate {result['success_rate']:.3f}") and "true position" not in r.stdout
 
 
 def test_bad_inputs_give_clear_errors(tmp_path: Path, demo_files: tuple[Path, Path]) -> None:
