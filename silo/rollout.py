@@ -40,10 +40,10 @@ class RolloutResult:
     """Per reached sub-goal: the *true* block position's distance to it when the embedding said
     reached (`info["true_achieved_goal"]`, set by a learned embedding such as the position
     predictor; the embedding's own distance when the env has no such key)."""
-    reached_confirmed: list[bool] = field(default_factory=list)
-    """Per reached sub-goal: whether the true position was also within the threshold."""
+    threshold_m: float = 0.0
+    """The sub-goal threshold the episode was run with (metres)."""
     embedding_checked: bool = False
-    """The env reported `true_achieved_goal`: sub-goal checks were made on a learned embedding."""
+    """The env reports `true_achieved_goal`: sub-goal checks are made on a learned embedding."""
 
     @property
     def success(self) -> bool:
@@ -60,6 +60,11 @@ class RolloutResult:
         return len(self.reached)
 
     @property
+    def reached_confirmed(self) -> list[bool]:
+        """Per reached sub-goal: whether the true position was also within the threshold."""
+        return [d < self.threshold_m for d in self.true_distance_m]
+
+    @property
     def confirmed_success(self) -> bool:
         """Succeeded and the true position was within the threshold of the final frame too."""
         return self.success and self.reached_confirmed[-1]
@@ -70,13 +75,9 @@ class RolloutResult:
         return sum(self.reached_confirmed) / self.num_frames
 
 
-def _distance(env_info: dict[str, Any], goal: np.ndarray) -> float:
-    return float(np.linalg.norm(np.asarray(env_info["achieved_goal"]) - goal))
-
-
-def _true_distance(env_info: dict[str, Any], goal: np.ndarray) -> float:
-    true = env_info.get("true_achieved_goal", env_info["achieved_goal"])
-    return float(np.linalg.norm(np.asarray(true) - goal))
+def _distance(env_info: dict[str, Any], goal: np.ndarray, key: str = "achieved_goal") -> float:
+    """Distance (m) from `env_info[key]` (`achieved_goal` where the key is absent) to `goal`."""
+    return float(np.linalg.norm(np.asarray(env_info.get(key, env_info["achieved_goal"])) - goal))
 
 
 def rollout(
@@ -104,7 +105,13 @@ def rollout(
     goals: list[np.ndarray] = []
     actions: list[np.ndarray] = []
     metas: list[MetaTransition] = []
-    result = RolloutResult(low=None, meta=metas, num_frames=num_frames)  # type: ignore[arg-type]
+    result = RolloutResult(
+        low=None,  # type: ignore[arg-type]
+        meta=metas,
+        num_frames=num_frames,
+        threshold_m=threshold_m,
+        embedding_checked="true_achieved_goal" in info,
+    )
     last, terminated, over = -1, False, False
 
     while not over:
@@ -130,10 +137,7 @@ def rollout(
             over = bool(terminated or truncated)
         if reached:
             result.reached.append(g)
-            true_m = _true_distance(info, goal)
-            result.true_distance_m.append(true_m)
-            result.reached_confirmed.append(true_m < threshold_m)
-            result.embedding_checked = result.embedding_checked or "true_achieved_goal" in info
+            result.true_distance_m.append(_distance(info, goal, "true_achieved_goal"))
             last = g
         over = over or not reached or g == num_frames - 1
         next_cands, next_mask = window(demo, last, window_size)
