@@ -75,6 +75,29 @@ def test_save_load_round_trip(predictor: PositionPredictor, frames_file: Path, t
         load_predictor(tmp_path / "pp")
 
 
+def test_continue_training_with_cosine_decay(predictor: PositionPredictor, frames_file: Path) -> None:
+    before = predictor.predict(load_frames(frames_file).images[:4])
+    more = train(frames_file, epochs=3, seed=0, init=predictor, lr_schedule="cosine")
+    m, m0 = more.metrics, predictor.metrics
+    assert m["updates"] == m0["updates"] + 3 * -(-m["num_train"] // 4) and m["lr_schedule"] == "cosine"
+    assert m["init_heldout_mean_mm"] == m0["heldout_mean_mm"]
+    assert m["heldout_mean_mm"] < 1.05 * m0["heldout_mean_mm"], (m, m0)  # decaying lr: no worse
+    np.testing.assert_array_equal(predictor.predict(load_frames(frames_file).images[:4]), before)  # init untouched
+    assert more.normaliser is predictor.normaliser
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [({"seed": 1}, "split seed"), ({"holdout": 0.3}, "split seed"), ({"lr_schedule": "step"}, "lr_schedule")],
+)
+def test_continue_training_refuses_another_split(
+    predictor: PositionPredictor, frames_file: Path, kwargs: dict[str, object], match: str
+) -> None:
+    args: dict[str, object] = {"seed": 0, **kwargs}
+    with pytest.raises(ValueError, match=match):
+        train(frames_file, epochs=1, init=predictor, **args)  # type: ignore[arg-type]
+
+
 def test_wrapper_replaces_achieved_goal(predictor: PositionPredictor, tmp_path: Path) -> None:
     save_predictor(predictor, tmp_path / "pp")
     cfg = TrainConfig(embedding="position-predictor", embedding_weights=str(tmp_path / "pp"))

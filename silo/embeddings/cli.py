@@ -1,7 +1,8 @@
 """`silo embeddings ...`: make and train the 3D position predictor (paper App. B.4).
 
     silo embeddings collect --task T --frames N [--seed S] --out FILE.npz
-    silo embeddings train --data FILE.npz [FILE.npz ...] --epochs E [--seed S] [--batch-size B] --out DIR
+    silo embeddings train --data FILE.npz [FILE.npz ...] --epochs E [--seed S] [--batch-size B]
+        [--lr-schedule constant|cosine] [--init DIR] --out DIR
 
 `train` prints one line per epoch and the held-out error in mm, and writes DIR/model.safetensors,
 DIR/predictor.json and DIR/metrics.json. Use DIR as `silo train --embedding position-predictor
@@ -41,6 +42,17 @@ def add_embeddings_subparser(subparsers: Any) -> argparse.ArgumentParser:
     tr.add_argument("--batch-size", type=int, default=4, help="mini-batch size (default: 4, the paper's)")
     tr.add_argument("--lr", type=float, default=1e-3, help="Adam learning rate (default: 1e-3)")
     tr.add_argument("--holdout", type=float, default=0.2, help="fraction of rollouts held out (default: 0.2)")
+    tr.add_argument(
+        "--lr-schedule",
+        choices=("constant", "cosine"),
+        default="constant",
+        help="constant lr, or cosine decay from --lr to 0 over this run's updates (default: constant)",
+    )
+    tr.add_argument(
+        "--init",
+        default=None,
+        help="continue from a predictor folder trained on the same --data, --seed and --holdout",
+    )
     tr.add_argument("--threads", type=int, default=0, help="torch threads (default: 0 = torch's choice)")
     tr.add_argument("--out", required=True, help="folder for the weights, predictor.json and metrics.json")
     tr.set_defaults(func=cmd_train)
@@ -70,7 +82,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     import torch
 
     from silo.embeddings.dataset import atomic_write
-    from silo.embeddings.position_predictor import heldout_error_line, save_predictor, train
+    from silo.embeddings.position_predictor import heldout_error_line, load_predictor, save_predictor, train
 
     if args.threads > 0:
         torch.set_num_threads(args.threads)
@@ -80,7 +92,18 @@ def cmd_train(args: argparse.Namespace) -> int:
         print(f"epoch {epoch}/{args.epochs}: train loss {loss:.4f}, held-out mean {mean_mm:.1f} mm", flush=True)
 
     data = args.data[0] if len(args.data) == 1 else args.data
-    predictor = train(data, args.epochs, args.seed, args.batch_size, args.lr, args.holdout, log=log)
+    init = load_predictor(args.init) if args.init else None
+    predictor = train(
+        data,
+        args.epochs,
+        args.seed,
+        args.batch_size,
+        args.lr,
+        args.holdout,
+        log=log,
+        init=init,
+        lr_schedule=args.lr_schedule,
+    )
     out = Path(args.out)
     save_predictor(predictor, out)
     metrics = {**predictor.metrics, "data": [str(d) for d in args.data], "task": predictor.task}

@@ -17,6 +17,7 @@ sizes, normaliser, held-out metrics); `load_predictor` reads both without pickle
 
 from __future__ import annotations
 
+import copy
 import json
 import time
 from collections.abc import Callable, Sequence
@@ -41,6 +42,7 @@ from silo.embeddings.dataset import (
 
 FORMAT = "silo-position-predictor"
 FORMAT_VERSION = 1
+LR_SCHEDULES = ("constant", "cosine")
 MIN_STD_M = 0.01
 """Floor of the per-axis target std (m): obstacle push never lifts the block (z std ~ 0)."""
 
@@ -148,6 +150,8 @@ def train(
     lr: float = 1e-3,
     holdout: float = 0.2,
     log: Callable[[int, dict[str, float]], None] | None = None,
+    init: PositionPredictor | None = None,
+    lr_schedule: str = "constant",
 ) -> PositionPredictor:
     """Fit a `PositionCNN` to `data` (a `Frames`, an `.npz` path or several) for `epochs` passes.
 
@@ -155,6 +159,12 @@ def train(
     duplicates). `predictor.metrics` holds the held-out error (mean/median/p90 mm), the error of
     always predicting the training mean (`baseline_mean_mm`), sizes and timings;
     `log(epoch, stats)` is called after each epoch with the training loss and held-out mean mm.
+
+    `init` continues training a predictor made by an earlier call on the same data with the same
+    `seed` and `holdout` (so the same rollouts stay held out; anything else is a ValueError): its
+    weights and normaliser are the start, a fresh Adam the optimiser, and `metrics["updates"]`
+    counts its updates too. `lr_schedule` is "constant" (`lr` throughout) or "cosine" (from `lr`
+    down to 0 over this call's updates, stepped per mini-batch).
     """
     if isinstance(data, Frames):
         frames = data
@@ -162,14 +172,29 @@ def train(
         frames = load_frames(data) if isinstance(data, (str, Path)) else load_many(list(data))
     if epochs < 1 or batch_size < 1 or lr <= 0.0:
         raise ValueError(f"train: epochs and batch_size must be >= 1 and lr > 0 (got {epochs}, {batch_size}, {lr})")
+    if lr_schedule not in LR_SCHEDULES:
+        raise ValueError(f"train: lr_schedule must be one of {', '.join(LR_SCHEDULES)} (got {lr_schedule!r})")
     size = frames.images.shape[1]
     train_idx, held_idx = split_episodes(frames.episodes, holdout, seed)
     torch.manual_seed(seed)
-    norm = Normaliser.fit(frames.positions[train_idx].astype(np.float64))
-    model = PositionCNN(size)
+    if init is None:
+        norm = Normaliser.fit(frames.positions[train_idx].astype(np.float64))
+        model, prior_updates = PositionCNN(size), 0
+    else:
+        _check_init(init, frames, seed, holdout, len(train_idx), len(held_idx))
+        norm, model = init.normaliser, copy.deepcopy(init.model)
+        m = init.metrics
+        per_epoch = _epoch_updates(int(m["num_train"]), int(m["batch_size"]))
+        prior_updates = int(m.get("updates", int(m["epochs"]) * per_epoch))
     predictor = PositionPredictor(model, norm, frames.camera, frames.task)
     targets = torch.from_numpy(((frames.positions - norm.mean) / norm.std).astype(np.float32))
     opt = torch.optim.Adam(model.parameters(), lr=lr)
+    total_updates = epochs * _epoch_updates(len(train_idx), batch_size)
+    sched = (
+        torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=total_updates, eta_min=0.0)
+        if lr_schedule == "cosine"
+        else None
+    )
     gen = torch.Generator().manual_seed(seed)
     held_true = frames.positions[held_idx].astype(np.float64)
     start = time.perf_counter()
@@ -184,6 +209,8 @@ def train(
             opt.zero_grad()
             loss.backward()
             opt.step()
+            if sched is not None:
+                sched.step()
             total, count = total + loss.item() * len(idx), count + len(idx)
         stats = {"train_loss": total / count, **error_stats_mm(predictor.predict(frames.images[held_idx]), held_true)}
         if log is not None:
@@ -202,11 +229,41 @@ def train(
         "epochs": epochs,
         "batch_size": batch_size,
         "lr": lr,
+        "lr_schedule": lr_schedule,
+        "holdout": holdout,
+        "updates": prior_updates + total_updates,
+        "init_heldout_mean_mm": None if init is None else init.metrics.get("heldout_mean_mm"),
         "seed": seed,
         "train_s": train_s,
         "epoch_s_per_1000_frames": train_s / epochs / len(train_idx) * 1000.0,
     }
     return predictor
+
+
+def _epoch_updates(num_train: int, batch_size: int) -> int:
+    """Mini-batches in one pass over `num_train` frames (the last one may be short)."""
+    return -(-num_train // batch_size)
+
+
+def _check_init(init: PositionPredictor, frames: Frames, seed: int, holdout: float, n_train: int, n_held: int) -> None:
+    """Raise ValueError unless `init` was trained on these frames' split (same seed, sizes, camera)."""
+    m = init.metrics
+    problems = []
+    if init.task != frames.task:
+        problems.append(f"task {init.task!r} vs the data's {frames.task!r}")
+    if init.camera != frames.camera:
+        problems.append("its camera differs from the data's")
+    if init.model.size != frames.images.shape[1]:
+        problems.append(f"image size {init.model.size} vs the data's {frames.images.shape[1]}")
+    if m.get("seed") != seed or m.get("holdout", 0.2) != holdout:
+        problems.append(f"split seed/holdout {m.get('seed')}/{m.get('holdout', 0.2)} vs {seed}/{holdout}")
+    if (m.get("num_train"), m.get("num_heldout")) != (n_train, n_held):
+        problems.append(f"train/held-out sizes {m.get('num_train')}/{m.get('num_heldout')} vs {n_train}/{n_held}")
+    if problems:
+        raise ValueError(
+            "train: --init must be a predictor trained on the same frames, seed and holdout "
+            f"(else its training frames could be in this held-out set): {'; '.join(problems)}"
+        )
 
 
 # -- files ------------------------------------------------------------------------------------
