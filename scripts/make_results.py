@@ -51,6 +51,8 @@ def load_runs(root: Path) -> dict[tuple[str, str], list[dict]]:
         if "-dist" in final.parent.name:  # distributed runs: compared with their local twin in dist_vs_local
             continue
         cfg = json.loads((final.parent / "config.json").read_text())
+        if cfg.get("embedding", "state") != "state":  # pos-pred runs have their own section in results.md
+            continue
         with (final.parent / "metrics.csv").open() as f:
             rows = list(csv.DictReader(f))
         runs[(cfg["task"], cfg["meta"])].append(
