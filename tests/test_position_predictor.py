@@ -8,6 +8,7 @@ the prediction in `info["achieved_goal"]`. Bad files must fail naming the file a
 
 from __future__ import annotations
 
+import dataclasses
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before anything imports mujoco
@@ -84,6 +85,13 @@ def test_continue_training_with_cosine_decay(predictor: PositionPredictor, frame
     assert m["heldout_mean_mm"] < 1.05 * m0["heldout_mean_mm"], (m, m0)  # decaying lr: no worse
     np.testing.assert_array_equal(predictor.predict(load_frames(frames_file).images[:4]), before)  # init untouched
     assert more.normaliser is predictor.normaliser
+
+
+def test_continue_training_refuses_other_frames(predictor: PositionPredictor, frames_file: Path) -> None:
+    frames = load_frames(frames_file)
+    moved = dataclasses.replace(frames, positions=frames.positions + np.float32(0.01))  # same sizes, other labels
+    with pytest.raises(ValueError, match="other frames"):
+        train(moved, epochs=1, seed=0, init=predictor)
 
 
 @pytest.mark.parametrize(

@@ -18,6 +18,7 @@ sizes, normaliser, held-out metrics); `load_predictor` reads both without pickle
 from __future__ import annotations
 
 import copy
+import hashlib
 import json
 import time
 from collections.abc import Callable, Sequence
@@ -232,6 +233,7 @@ def train(
         "lr_schedule": lr_schedule,
         "holdout": holdout,
         "updates": prior_updates + total_updates,
+        "labels_sha256": _labels_sha256(frames),
         "init_heldout_mean_mm": None if init is None else init.metrics.get("heldout_mean_mm"),
         "seed": seed,
         "train_s": train_s,
@@ -243,6 +245,13 @@ def train(
 def _epoch_updates(num_train: int, batch_size: int) -> int:
     """Mini-batches in one pass over `num_train` frames (the last one may be short)."""
     return -(-num_train // batch_size)
+
+
+def _labels_sha256(frames: Frames) -> str:
+    """Digest of a data set's labels (positions and rollout ids): tells one frame set from another."""
+    digest = hashlib.sha256(np.ascontiguousarray(frames.positions, np.float32).tobytes())
+    digest.update(np.ascontiguousarray(frames.episodes, np.int64).tobytes())
+    return digest.hexdigest()
 
 
 def _check_init(init: PositionPredictor, frames: Frames, seed: int, holdout: float, n_train: int, n_held: int) -> None:
@@ -257,6 +266,8 @@ def _check_init(init: PositionPredictor, frames: Frames, seed: int, holdout: flo
         problems.append(f"image size {init.model.size} vs the data's {frames.images.shape[1]}")
     if m.get("seed") != seed or m.get("holdout", 0.2) != holdout:
         problems.append(f"split seed/holdout {m.get('seed')}/{m.get('holdout', 0.2)} vs {seed}/{holdout}")
+    if m.get("labels_sha256", _labels_sha256(frames)) != _labels_sha256(frames):  # absent before session 14
+        problems.append("it was trained on other frames (labels_sha256 differs)")
     if (m.get("num_train"), m.get("num_heldout")) != (n_train, n_held):
         problems.append(f"train/held-out sizes {m.get('num_train')}/{m.get('num_heldout')} vs {n_train}/{n_held}")
     if problems:
