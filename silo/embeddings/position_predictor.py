@@ -177,12 +177,13 @@ def train(
         raise ValueError(f"train: lr_schedule must be one of {', '.join(LR_SCHEDULES)} (got {lr_schedule!r})")
     size = frames.images.shape[1]
     train_idx, held_idx = split_episodes(frames.episodes, holdout, seed)
+    labels_sha256 = _labels_sha256(frames)
     torch.manual_seed(seed)
     if init is None:
         norm = Normaliser.fit(frames.positions[train_idx].astype(np.float64))
         model, prior_updates = PositionCNN(size), 0
     else:
-        _check_init(init, frames, seed, holdout, len(train_idx), len(held_idx))
+        _check_init(init, frames, seed, holdout, labels_sha256, (len(train_idx), len(held_idx)))
         norm, model = init.normaliser, copy.deepcopy(init.model)
         m = init.metrics
         per_epoch = _epoch_updates(int(m["num_train"]), int(m["batch_size"]))
@@ -233,7 +234,7 @@ def train(
         "lr_schedule": lr_schedule,
         "holdout": holdout,
         "updates": prior_updates + total_updates,
-        "labels_sha256": _labels_sha256(frames),
+        "labels_sha256": labels_sha256,
         "init_heldout_mean_mm": None if init is None else init.metrics.get("heldout_mean_mm"),
         "seed": seed,
         "train_s": train_s,
@@ -254,9 +255,15 @@ def _labels_sha256(frames: Frames) -> str:
     return digest.hexdigest()
 
 
-def _check_init(init: PositionPredictor, frames: Frames, seed: int, holdout: float, n_train: int, n_held: int) -> None:
-    """Raise ValueError unless `init` was trained on these frames' split (same seed, sizes, camera)."""
+def _check_init(
+    init: PositionPredictor, frames: Frames, seed: int, holdout: float, labels_sha256: str, sizes: tuple[int, int]
+) -> None:
+    """Raise ValueError unless `init` was trained on these frames' split (same labels, seed, sizes, camera).
+
+    `labels_sha256` is `_labels_sha256(frames)`; `sizes` the split's (train, held-out) frame counts.
+    """
     m = init.metrics
+    init_holdout = m.get("holdout", 0.2)  # predictors made before session 14 used the default
     problems = []
     if init.task != frames.task:
         problems.append(f"task {init.task!r} vs the data's {frames.task!r}")
@@ -264,12 +271,12 @@ def _check_init(init: PositionPredictor, frames: Frames, seed: int, holdout: flo
         problems.append("its camera differs from the data's")
     if init.model.size != frames.images.shape[1]:
         problems.append(f"image size {init.model.size} vs the data's {frames.images.shape[1]}")
-    if m.get("seed") != seed or m.get("holdout", 0.2) != holdout:
-        problems.append(f"split seed/holdout {m.get('seed')}/{m.get('holdout', 0.2)} vs {seed}/{holdout}")
-    if m.get("labels_sha256", _labels_sha256(frames)) != _labels_sha256(frames):  # absent before session 14
+    if m.get("seed") != seed or init_holdout != holdout:
+        problems.append(f"split seed/holdout {m.get('seed')}/{init_holdout} vs {seed}/{holdout}")
+    if m.get("labels_sha256", labels_sha256) != labels_sha256:  # absent before session 14: sizes only
         problems.append("it was trained on other frames (labels_sha256 differs)")
-    if (m.get("num_train"), m.get("num_heldout")) != (n_train, n_held):
-        problems.append(f"train/held-out sizes {m.get('num_train')}/{m.get('num_heldout')} vs {n_train}/{n_held}")
+    if (m.get("num_train"), m.get("num_heldout")) != sizes:
+        problems.append(f"train/held-out sizes {m.get('num_train')}/{m.get('num_heldout')} vs {sizes[0]}/{sizes[1]}")
     if problems:
         raise ValueError(
             "train: --init must be a predictor trained on the same frames, seed and holdout "
