@@ -94,6 +94,43 @@ def test_continue_training_refuses_other_frames(predictor: PositionPredictor, fr
         train(moved, epochs=1, seed=0, init=predictor)
 
 
+def test_continue_training_on_new_frames(predictor: PositionPredictor, frames_file: Path) -> None:
+    old = load_frames(frames_file)
+    new = collect("obstacle-push", 100, seed=2)
+    more = train(new, epochs=2, seed=0, init=predictor, init_data=old)
+    m, m0 = more.metrics, predictor.metrics
+    assert more.normaliser is predictor.normaliser and m["num_train"] + m["num_heldout"] == 100
+    assert m["updates"] == m0["updates"] + 2 * -(-m["num_train"] // 4)
+    # scored on the init's own held-out frames too (neither predictor trained on them)
+    assert 0.0 < m["init_split_heldout_mean_mm"] < m0["baseline_mean_mm"], m
+    assert m["init_data_labels_sha256"] == m0["labels_sha256"]
+
+
+def test_continue_on_new_frames_refuses_overlap_and_wrong_init_frames(
+    predictor: PositionPredictor, frames_file: Path
+) -> None:
+    old = load_frames(frames_file)
+    with pytest.raises(ValueError, match=f"{NUM_FRAMES} of the data's frames are also in the init's"):
+        train(old, epochs=1, seed=0, init=predictor, init_data=old)
+    moved = dataclasses.replace(old, positions=old.positions + np.float32(0.01))
+    with pytest.raises(ValueError, match="not the ones it was trained on"):
+        train(moved, epochs=1, seed=0, init=predictor, init_data=moved)
+    with pytest.raises(ValueError, match="pass init too"):
+        train(moved, epochs=1, seed=0, init_data=old)
+
+
+def test_carry_collects_the_block_held_and_lifted() -> None:
+    from silo.envs.geometry import BLOCK_REST_Z
+
+    frames = collect("pick-and-place", 40, seed=5, carry=1.0)
+    lifted = float(np.mean(frames.positions[:, 2] - BLOCK_REST_Z > 0.02))
+    assert lifted > 0.4, lifted  # every rollout grasps the block and carries it round its waypoints
+    with pytest.raises(ValueError, match="carry is for pick-and-place"):
+        collect("obstacle-push", 10, seed=0, carry=0.5)
+    with pytest.raises(ValueError, match=r"carry must be in \[0, 1\]"):
+        collect("pick-and-place", 10, seed=0, carry=1.5)
+
+
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [({"seed": 1}, "split seed"), ({"holdout": 0.3}, "split seed"), ({"lr_schedule": "step"}, "lr_schedule")],

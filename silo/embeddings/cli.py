@@ -1,8 +1,8 @@
 """`silo embeddings ...`: make and train the 3D position predictor (paper App. B.4).
 
-    silo embeddings collect --task T --frames N [--seed S] --out FILE.npz
+    silo embeddings collect --task T --frames N [--seed S] [--carry P] --out FILE.npz
     silo embeddings train --data FILE.npz [FILE.npz ...] --epochs E [--seed S] [--batch-size B]
-        [--lr-schedule constant|cosine] [--init DIR] --out DIR
+        [--lr-schedule constant|cosine] [--init DIR [--init-data FILE.npz ...]] --out DIR
 
 `train` prints one line per epoch and the held-out error in mm, and writes DIR/model.safetensors,
 DIR/predictor.json and DIR/metrics.json. Use DIR as `silo train --embedding position-predictor
@@ -32,6 +32,12 @@ def add_embeddings_subparser(subparsers: Any) -> argparse.ArgumentParser:
     col.add_argument("--task", required=True, choices=TASKS)
     col.add_argument("--frames", type=int, required=True, help="number of frames")
     col.add_argument("--seed", type=int, default=0, help="generator seed (default: 0)")
+    col.add_argument(
+        "--carry",
+        type=float,
+        default=0.0,
+        help="pick-and-place: fraction of rollouts that grasp the block and carry it, never placed (default: 0)",
+    )
     col.add_argument("--out", required=True, help=".npz file to write (atomically)")
     col.set_defaults(func=cmd_collect)
 
@@ -53,6 +59,13 @@ def add_embeddings_subparser(subparsers: Any) -> argparse.ArgumentParser:
         default=None,
         help="continue from a predictor folder trained on the same --data, --seed and --holdout",
     )
+    tr.add_argument(
+        "--init-data",
+        nargs="+",
+        default=None,
+        help="with --init: the frames it was trained on, when --data are new frames (none in common); "
+        "its held-out frames are scored too",
+    )
     tr.add_argument("--threads", type=int, default=0, help="torch threads (default: 0 = torch's choice)")
     tr.add_argument("--out", required=True, help="folder for the weights, predictor.json and metrics.json")
     tr.set_defaults(func=cmd_train)
@@ -68,7 +81,7 @@ def cmd_collect(args: argparse.Namespace) -> int:
         if done % 100 == 0 or done == total:
             print(f"[{done}/{total}] {done / (time.perf_counter() - start):.1f} frames/s", flush=True)
 
-    frames = collect(args.task, args.frames, args.seed, args.out, progress=progress)
+    frames = collect(args.task, args.frames, args.seed, args.out, progress=progress, carry=args.carry)
     low, high = frames.positions.min(axis=0), frames.positions.max(axis=0)
     print(
         f"wrote {args.out}: {len(frames)} frames of {args.task}, {int(frames.episodes.max()) + 1} rollouts, "
@@ -81,7 +94,7 @@ def cmd_collect(args: argparse.Namespace) -> int:
 def cmd_train(args: argparse.Namespace) -> int:
     import torch
 
-    from silo.embeddings.dataset import atomic_write
+    from silo.embeddings.dataset import atomic_write, load_many
     from silo.embeddings.position_predictor import heldout_error_line, load_predictor, save_predictor, train
 
     if args.threads > 0:
@@ -93,6 +106,9 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     data = args.data[0] if len(args.data) == 1 else args.data
     init = load_predictor(args.init) if args.init else None
+    if args.init_data and init is None:
+        raise ValueError("--init-data names the frames of the --init predictor; give --init too")
+    init_data = load_many(args.init_data) if args.init_data else None
     predictor = train(
         data,
         args.epochs,
@@ -103,11 +119,21 @@ def cmd_train(args: argparse.Namespace) -> int:
         log=log,
         init=init,
         lr_schedule=args.lr_schedule,
+        init_data=init_data,
     )
     out = Path(args.out)
     save_predictor(predictor, out)
     metrics = {**predictor.metrics, "data": [str(d) for d in args.data], "task": predictor.task}
+    if args.init_data:
+        metrics["init_data"] = [str(d) for d in args.init_data]
     atomic_write(out / "metrics.json", lambda f: f.write((json.dumps(metrics, indent=2) + "\n").encode()))
     print(heldout_error_line(predictor.metrics))
+    if "init_split_heldout_mean_mm" in predictor.metrics:
+        m = predictor.metrics
+        print(
+            f"on the init's held-out frames: mean {m['init_split_heldout_mean_mm']:.1f} mm, median "
+            f"{m['init_split_heldout_median_mm']:.1f} mm, p90 {m['init_split_heldout_p90_mm']:.1f} mm "
+            f"(the init itself: mean {m['init_heldout_mean_mm']:.1f} mm)"
+        )
     print(f"wrote {out}/model.safetensors, predictor.json, metrics.json")
     return 0

@@ -53,6 +53,9 @@ MODE_PROBS = {"natural": 0.3, "region": 0.35, "near_gripper": 0.35}
 """How a frame's block position is chosen: where physics left it, placed in the region, or placed
 within `NEAR_GRIPPER_M` of the gripper (occlusion by the fingers is the hard case)."""
 NEAR_GRIPPER_M = 0.06
+CARRY_GRASP_FRAMES = 3
+"""A carry rollout's first frames, in which the gripper closes on the block without moving
+(6 control steps: the fingers need about 5 to hold it)."""
 
 
 @dataclass(frozen=True)
@@ -194,6 +197,7 @@ def collect(
     out_path: str | Path | None = None,
     camera: CameraSpec | None = None,
     progress: Callable[[int, int], None] | None = None,
+    carry: float = 0.0,
 ) -> Frames:
     """Render `num_frames` frames of `task` with the block's true xyz; save them if `out_path`.
 
@@ -201,11 +205,22 @@ def collect(
     the gripper to a new random waypoint in the task's reach box every 5 frames (pick-and-place
     opens or closes the gripper at random per waypoint). `progress(done, total)` is called after
     every frame.
+
+    `carry` (Pick-and-place only, in [0, 1]) is the fraction of rollouts that are *carries*: the
+    gripper closes on the block it starts around and keeps it closed at every waypoint, and no
+    frame of the rollout is placed, so they show the block really held and lifted in the
+    fingers -- what a policy meets in the loop (`scripts/predictor_in_rollouts.py`). With
+    `carry=0` (the default) the frames are those of earlier releases for the same seed.
     """
     if task not in BLOCK_REGIONS:
         raise ValueError(f"collect: task must be one of {sorted(BLOCK_REGIONS)}, got {task!r}")
     if num_frames < 2:
         raise ValueError(f"collect: num_frames must be >= 2, got {num_frames}")
+    if not 0.0 <= carry <= 1.0:
+        raise ValueError(f"collect: carry must be in [0, 1], got {carry}")
+    if carry > 0.0 and task != "pick-and-place":
+        raise ValueError(f"collect: carry is for pick-and-place (the gripper holds the block), not {task!r}")
+    carry_rng = np.random.default_rng([seed, 1])  # its own stream: carry=0 leaves `rng` as before
     from silo.envs import make_task
 
     rng = np.random.default_rng(seed)
@@ -221,19 +236,28 @@ def collect(
     reach_low, reach_high = env.reach_box()
     try:
         episode, info = -1, {}
-        target, grip = np.zeros(3), 1.0
+        target, grip, carrying = np.zeros(3), 1.0, False
         for i in range(num_frames):
             if i % EPISODE_FRAMES == 0:
                 episode += 1
                 _, info = env.reset(seed=int(rng.integers(2**31)))
+                carrying = carry > 0.0 and bool(carry_rng.uniform() < carry)
             if i % 5 == 0:
                 target, grip = rng.uniform(reach_low, reach_high), float(rng.choice([-1.0, 1.0]))
+                if carrying:
+                    grip = 1.0
             for _ in range(STEPS_PER_FRAME):
-                _, _, terminated, _, info = env.step(_waypoint_action(env, info["eef_pos"], target, grip, rng))
+                action = _waypoint_action(env, info["eef_pos"], target, grip, rng)
+                if carrying and i % EPISODE_FRAMES < CARRY_GRASP_FRAMES:  # close on the block first
+                    action[:3] = 0.0
+                _, _, terminated, _, info = env.step(action)
                 if terminated:  # the block fell off the table: start a new rollout
                     episode += 1
                     _, info = env.reset(seed=int(rng.integers(2**31)))
+                    carrying = False
             mode = str(rng.choice(modes, p=probs))
+            if carrying:
+                mode = "natural"
             saved = (data.qpos.copy(), data.qvel.copy())
             if mode != "natural":
                 xyz = _sample_placement(env, mode, rng, np.asarray(info["eef_pos"]))

@@ -153,6 +153,7 @@ def train(
     log: Callable[[int, dict[str, float]], None] | None = None,
     init: PositionPredictor | None = None,
     lr_schedule: str = "constant",
+    init_data: Frames | None = None,
 ) -> PositionPredictor:
     """Fit a `PositionCNN` to `data` (a `Frames`, an `.npz` path or several) for `epochs` passes.
 
@@ -166,6 +167,13 @@ def train(
     weights and normaliser are the start, a fresh Adam the optimiser, and `metrics["updates"]`
     counts its updates too. `lr_schedule` is "constant" (`lr` throughout) or "cosine" (from `lr`
     down to 0 over this call's updates, stepped per mini-batch).
+
+    `init_data`, with `init`, says that `data` are *new* frames: `init_data` must be the frames
+    `init` was trained on (checked by their labels digest, or by their size for predictors made
+    before the digest existed) and share no frame with `data` (no identical position), so that
+    `init` never saw any frame of `data`'s split, held-out or not. Training then continues on
+    `data` alone with `init`'s normaliser, and `metrics["init_split_heldout_mean_mm"]` (also
+    median and p90) scores the result on `init`'s own held-out frames as well.
     """
     if isinstance(data, Frames):
         frames = data
@@ -179,11 +187,16 @@ def train(
     train_idx, held_idx = split_episodes(frames.episodes, holdout, seed)
     labels_sha256 = _labels_sha256(frames)
     torch.manual_seed(seed)
+    if init_data is not None and init is None:
+        raise ValueError("train: init_data names the frames of an init predictor; pass init too")
     if init is None:
         norm = Normaliser.fit(frames.positions[train_idx].astype(np.float64))
         model, prior_updates = PositionCNN(size), 0
     else:
-        _check_init(init, frames, seed, holdout, labels_sha256, (len(train_idx), len(held_idx)))
+        if init_data is None:
+            _check_init(init, frames, seed, holdout, labels_sha256, (len(train_idx), len(held_idx)))
+        else:
+            _check_init_new_frames(init, frames, init_data)
         norm, model = init.normaliser, copy.deepcopy(init.model)
         m = init.metrics
         per_epoch = _epoch_updates(int(m["num_train"]), int(m["batch_size"]))
@@ -218,6 +231,16 @@ def train(
         if log is not None:
             log(epoch, stats)
     train_s = time.perf_counter() - start
+    init_split: dict[str, Any] = {}
+    if init is not None and init_data is not None:
+        _, init_held = split_episodes(
+            init_data.episodes, float(init.metrics.get("holdout", 0.2)), int(init.metrics["seed"])
+        )
+        scores = error_stats_mm(
+            predictor.predict(init_data.images[init_held]), init_data.positions[init_held].astype(np.float64)
+        )
+        init_split = {f"init_split_heldout_{k}": v for k, v in scores.items()}
+        init_split["init_data_labels_sha256"] = _labels_sha256(init_data)
     baseline = error_stats_mm(np.broadcast_to(norm.mean, held_true.shape), held_true)
     predictor.metrics = {
         "heldout_mean_mm": stats["mean_mm"],
@@ -236,6 +259,7 @@ def train(
         "updates": prior_updates + total_updates,
         "labels_sha256": labels_sha256,
         "init_heldout_mean_mm": None if init is None else init.metrics.get("heldout_mean_mm"),
+        **init_split,
         "seed": seed,
         "train_s": train_s,
         "epoch_s_per_1000_frames": train_s / epochs / len(train_idx) * 1000.0,
@@ -281,6 +305,37 @@ def _check_init(
         raise ValueError(
             "train: --init must be a predictor trained on the same frames, seed and holdout "
             f"(else its training frames could be in this held-out set): {'; '.join(problems)}"
+        )
+
+
+def _check_init_new_frames(init: PositionPredictor, frames: Frames, init_data: Frames) -> None:
+    """Raise ValueError unless `init_data` is what `init` was trained on and `frames` are new to it."""
+    m = init.metrics
+    problems = []
+    if init.task != frames.task or init_data.task != frames.task:
+        problems.append(f"tasks {init.task!r} (predictor), {init_data.task!r} (its frames), {frames.task!r} (data)")
+    if init.camera != frames.camera or init_data.camera != frames.camera:
+        problems.append("the cameras of the predictor, its frames and the data are not all the same")
+    if init.model.size != frames.images.shape[1]:
+        problems.append(f"image size {init.model.size} vs the data's {frames.images.shape[1]}")
+    if "labels_sha256" in m:
+        if m["labels_sha256"] != _labels_sha256(init_data):
+            problems.append("the init frames given are not the ones it was trained on (labels_sha256 differs)")
+    elif int(m.get("num_train", -1)) + int(m.get("num_heldout", -1)) != len(init_data):
+        problems.append(
+            f"the init frames given ({len(init_data)}) are not as many as it was trained and scored on "
+            f"({m.get('num_train')} + {m.get('num_heldout')})"
+        )
+    if "seed" not in m:
+        problems.append("its metrics hold no split seed")
+    seen = {row.tobytes() for row in np.ascontiguousarray(init_data.positions, np.float32)}
+    shared = sum(row.tobytes() in seen for row in np.ascontiguousarray(frames.positions, np.float32))
+    if shared:
+        problems.append(f"{shared} of the data's frames are also in the init's frames (the same positions)")
+    if problems:
+        raise ValueError(
+            "train: with init frames, --data must be new frames of the same task and camera, and the init "
+            f"frames those the predictor was trained on: {'; '.join(problems)}"
         )
 
 
