@@ -110,7 +110,7 @@ def test_continue_on_new_frames_refuses_overlap_and_wrong_init_frames(
     predictor: PositionPredictor, frames_file: Path
 ) -> None:
     old = load_frames(frames_file)
-    with pytest.raises(ValueError, match=f"{NUM_FRAMES} of the data's frames are also in the init's"):
+    with pytest.raises(ValueError, match=f"{NUM_FRAMES} of the data.s frames are also in the init.s frames"):
         train(old, epochs=1, seed=0, init=predictor, init_data=old)
     moved = dataclasses.replace(old, positions=old.positions + np.float32(0.01))
     with pytest.raises(ValueError, match="not the ones it was trained on"):

@@ -53,9 +53,10 @@ MODE_PROBS = {"natural": 0.3, "region": 0.35, "near_gripper": 0.35}
 """How a frame's block position is chosen: where physics left it, placed in the region, or placed
 within `NEAR_GRIPPER_M` of the gripper (occlusion by the fingers is the hard case)."""
 NEAR_GRIPPER_M = 0.06
-CARRY_GRASP_FRAMES = 3
-"""A carry rollout's first frames, in which the gripper closes on the block without moving
-(6 control steps: the fingers need about 5 to hold it)."""
+CARRY_GRASP_STEPS = 6
+"""Control steps a carry rollout first spends closing the gripper on the block without moving
+(the fingers need about 5 to hold it); none of them is rendered, so that carry rollouts do not
+all begin with the same frame."""
 
 
 @dataclass(frozen=True)
@@ -242,15 +243,14 @@ def collect(
                 episode += 1
                 _, info = env.reset(seed=int(rng.integers(2**31)))
                 carrying = carry > 0.0 and bool(carry_rng.uniform() < carry)
+                for _ in range(CARRY_GRASP_STEPS if carrying else 0):
+                    _, _, _, _, info = env.step(np.array([0.0, 0.0, 0.0, 1.0], dtype=np.float32))
             if i % 5 == 0:
                 target, grip = rng.uniform(reach_low, reach_high), float(rng.choice([-1.0, 1.0]))
                 if carrying:
                     grip = 1.0
             for _ in range(STEPS_PER_FRAME):
-                action = _waypoint_action(env, info["eef_pos"], target, grip, rng)
-                if carrying and i % EPISODE_FRAMES < CARRY_GRASP_FRAMES:  # close on the block first
-                    action[:3] = 0.0
-                _, _, terminated, _, info = env.step(action)
+                _, _, terminated, _, info = env.step(_waypoint_action(env, info["eef_pos"], target, grip, rng))
                 if terminated:  # the block fell off the table: start a new rollout
                     episode += 1
                     _, info = env.reset(seed=int(rng.integers(2**31)))

@@ -170,8 +170,8 @@ def train(
 
     `init_data`, with `init`, says that `data` are *new* frames: `init_data` must be the frames
     `init` was trained on (checked by their labels digest, or by their size for predictors made
-    before the digest existed) and share no frame with `data` (no identical position), so that
-    `init` never saw any frame of `data`'s split, held-out or not. Training then continues on
+    before the digest existed) and share no frame with `data` (no identical image and position),
+    so that `init` never saw any frame of `data`'s split, held-out or not. Training then continues on
     `data` alone with `init`'s normaliser, and `metrics["init_split_heldout_mean_mm"]` (also
     median and p90) scores the result on `init`'s own held-out frames as well.
     """
@@ -308,6 +308,17 @@ def _check_init(
         )
 
 
+def _frame_digests(frames: Frames) -> list[bytes]:
+    """One digest per frame, of its image and position bytes: equal digests, the same frame.
+
+    (Positions alone repeat: every Pick-and-place rollout starts with the block at one spot.)"""
+    positions = np.ascontiguousarray(frames.positions, np.float32)
+    return [
+        hashlib.blake2b(image.tobytes() + pos.tobytes(), digest_size=16).digest()
+        for image, pos in zip(frames.images, positions, strict=True)
+    ]
+
+
 def _check_init_new_frames(init: PositionPredictor, frames: Frames, init_data: Frames) -> None:
     """Raise ValueError unless `init_data` is what `init` was trained on and `frames` are new to it."""
     m = init.metrics
@@ -328,10 +339,10 @@ def _check_init_new_frames(init: PositionPredictor, frames: Frames, init_data: F
         )
     if "seed" not in m:
         problems.append("its metrics hold no split seed")
-    seen = {row.tobytes() for row in np.ascontiguousarray(init_data.positions, np.float32)}
-    shared = sum(row.tobytes() in seen for row in np.ascontiguousarray(frames.positions, np.float32))
+    seen = set(_frame_digests(init_data))
+    shared = sum(d in seen for d in _frame_digests(frames))
     if shared:
-        problems.append(f"{shared} of the data's frames are also in the init's frames (the same positions)")
+        problems.append(f"{shared} of the data's frames are also in the init's frames (the same image and position)")
     if problems:
         raise ValueError(
             "train: with init frames, --data must be new frames of the same task and camera, and the init "
