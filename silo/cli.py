@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -125,6 +126,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # Frames (the position-predictor embedding, `silo embeddings collect`) are rendered offscreen;
+    # headless machines have no display for MuJoCo's default GLFW backend. The commands import
+    # mujoco lazily, so this takes effect unless the caller chose a backend (MUJOCO_GL=osmesa ...).
+    os.environ.setdefault("MUJOCO_GL", "egl")
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

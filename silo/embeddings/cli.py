@@ -133,7 +133,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         print(
             f"on the init's held-out frames: mean {m['init_split_heldout_mean_mm']:.1f} mm, median "
             f"{m['init_split_heldout_median_mm']:.1f} mm, p90 {m['init_split_heldout_p90_mm']:.1f} mm "
-            f"(the init itself: mean {m['init_heldout_mean_mm']:.1f} mm)"
+            f"(the init itself: mean {m['init_heldout_mean_mm']:.1f} mm); "
+            f"{m['dropped_shared_frames']} frames of --data dropped as identical to frames of --init-data"
         )
     print(f"wrote {out}/model.safetensors, predictor.json, metrics.json")
     return 0

@@ -171,9 +171,11 @@ def train(
     `init_data`, with `init`, says that `data` are *new* frames: `init_data` must be the frames
     `init` was trained on (checked by their labels digest, or by their size for predictors made
     before the digest existed) and share no frame with `data` (no identical image and position),
-    so that `init` never saw any frame of `data`'s split, held-out or not. Training then continues on
-    `data` alone with `init`'s normaliser, and `metrics["init_split_heldout_mean_mm"]` (also
-    median and p90) scores the result on `init`'s own held-out frames as well.
+    so that `init` never saw any frame of `data`'s split, held-out or not (frames of `data`
+    identical to one of `init_data` are dropped: `metrics["dropped_shared_frames"]`). Training
+    then continues on `data` alone with `init`'s normaliser, and
+    `metrics["init_split_heldout_mean_mm"]` (also median and p90) scores the result on `init`'s
+    own held-out frames as well.
     """
     if isinstance(data, Frames):
         frames = data
@@ -183,20 +185,21 @@ def train(
         raise ValueError(f"train: epochs and batch_size must be >= 1 and lr > 0 (got {epochs}, {batch_size}, {lr})")
     if lr_schedule not in LR_SCHEDULES:
         raise ValueError(f"train: lr_schedule must be one of {', '.join(LR_SCHEDULES)} (got {lr_schedule!r})")
+    if init_data is not None and init is None:
+        raise ValueError("train: init_data names the frames of an init predictor; pass init too")
+    dropped = 0
+    if init is not None and init_data is not None:
+        frames, dropped = _check_init_new_frames(init, frames, init_data)
     size = frames.images.shape[1]
     train_idx, held_idx = split_episodes(frames.episodes, holdout, seed)
     labels_sha256 = _labels_sha256(frames)
     torch.manual_seed(seed)
-    if init_data is not None and init is None:
-        raise ValueError("train: init_data names the frames of an init predictor; pass init too")
     if init is None:
         norm = Normaliser.fit(frames.positions[train_idx].astype(np.float64))
         model, prior_updates = PositionCNN(size), 0
     else:
         if init_data is None:
             _check_init(init, frames, seed, holdout, labels_sha256, (len(train_idx), len(held_idx)))
-        else:
-            _check_init_new_frames(init, frames, init_data)
         norm, model = init.normaliser, copy.deepcopy(init.model)
         m = init.metrics
         per_epoch = _epoch_updates(int(m["num_train"]), int(m["batch_size"]))
@@ -241,6 +244,7 @@ def train(
         )
         init_split = {f"init_split_heldout_{k}": v for k, v in scores.items()}
         init_split["init_data_labels_sha256"] = _labels_sha256(init_data)
+        init_split["dropped_shared_frames"] = dropped
     baseline = error_stats_mm(np.broadcast_to(norm.mean, held_true.shape), held_true)
     predictor.metrics = {
         "heldout_mean_mm": stats["mean_mm"],
@@ -319,8 +323,13 @@ def _frame_digests(frames: Frames) -> list[bytes]:
     ]
 
 
-def _check_init_new_frames(init: PositionPredictor, frames: Frames, init_data: Frames) -> None:
-    """Raise ValueError unless `init_data` is what `init` was trained on and `frames` are new to it."""
+def _check_init_new_frames(init: PositionPredictor, frames: Frames, init_data: Frames) -> tuple[Frames, int]:
+    """`frames` less any frame also in `init_data`, and how many were dropped.
+
+    Raise ValueError unless `init_data` is what `init` was trained on, of the same task and camera
+    as `frames`, and `frames` keeps some frames of at least 2 rollouts once those are dropped.
+    Identical frames do occur in separate collections: a rollout's first frame after two
+    saturated waypoint steps from the same reset state."""
     m = init.metrics
     problems = []
     if init.task != frames.task or init_data.task != frames.task:
@@ -340,14 +349,18 @@ def _check_init_new_frames(init: PositionPredictor, frames: Frames, init_data: F
     if "seed" not in m:
         problems.append("its metrics hold no split seed")
     seen = set(_frame_digests(init_data))
-    shared = sum(d in seen for d in _frame_digests(frames))
-    if shared:
-        problems.append(f"{shared} of the data's frames are also in the init's frames (the same image and position)")
+    keep = np.array([d not in seen for d in _frame_digests(frames)], dtype=bool)
+    if len(np.unique(frames.episodes[keep])) < 2:
+        problems.append(f"{int((~keep).sum())} of the data's {len(frames)} frames are also in the init's frames")
     if problems:
         raise ValueError(
             "train: with init frames, --data must be new frames of the same task and camera, and the init "
             f"frames those the predictor was trained on: {'; '.join(problems)}"
         )
+    if keep.all():
+        return frames, 0
+    kept = Frames(frames.images[keep], frames.positions[keep], frames.episodes[keep], frames.task, frames.camera)
+    return kept, int((~keep).sum())
 
 
 # -- files ------------------------------------------------------------------------------------
