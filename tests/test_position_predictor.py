@@ -112,12 +112,12 @@ def test_continue_on_new_frames_drops_shared_frames_and_refuses_wrong_init_frame
     old = load_frames(frames_file)
     with pytest.raises(ValueError, match=f"{NUM_FRAMES} of the data's {NUM_FRAMES} frames are also in the init's"):
         train(old, epochs=1, seed=0, init=predictor, init_data=old)
-    # a few shared frames are dropped, and counted: here the init's first two rollouts (40 frames)
-    mixed = collect("obstacle-push", 60, seed=2)
+    # a few shared frames are dropped, and counted: here 40 frames of the init's, over 2 of 4 rollouts
+    mixed = collect("obstacle-push", 80, seed=2)
     mixed.images[:40], mixed.positions[:40] = old.images[:40], old.positions[:40]
     more = train(mixed, epochs=1, seed=0, init=predictor, init_data=old)
     assert more.metrics["dropped_shared_frames"] == 40
-    assert more.metrics["num_train"] + more.metrics["num_heldout"] == 20
+    assert more.metrics["num_train"] + more.metrics["num_heldout"] == 40
     moved = dataclasses.replace(old, positions=old.positions + np.float32(0.01))
     with pytest.raises(ValueError, match="not the ones it was trained on"):
         train(moved, epochs=1, seed=0, init=predictor, init_data=moved)
