@@ -57,7 +57,8 @@ def add_embeddings_subparser(subparsers: Any) -> argparse.ArgumentParser:
     tr.add_argument(
         "--init",
         default=None,
-        help="continue from a predictor folder trained on the same --data, --seed and --holdout",
+        help="continue from a predictor folder trained on the same --data, --seed and --holdout "
+        "(or on other frames: see --init-data)",
     )
     tr.add_argument(
         "--init-data",

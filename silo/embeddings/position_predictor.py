@@ -170,10 +170,10 @@ def train(
 
     `init_data`, with `init`, says that `data` are *new* frames: `init_data` must be the frames
     `init` was trained on (checked by their labels digest, or by their size for predictors made
-    before the digest existed) and share no frame with `data` (no identical image and position),
-    so that `init` never saw any frame of `data`'s split, held-out or not (frames of `data`
-    identical to one of `init_data` are dropped: `metrics["dropped_shared_frames"]`). Training
-    then continues on `data` alone with `init`'s normaliser, and
+    before the digest existed), and any frame of `data` identical to one of them (same image and
+    position) is dropped first (`metrics["dropped_shared_frames"]`), so that `init` saw no frame
+    of `data`'s split, held-out or not. Training then continues on the rest of `data` with
+    `init`'s normaliser (`metrics["labels_sha256"]` is of that rest), and
     `metrics["init_split_heldout_mean_mm"]` (also median and p90) scores the result on `init`'s
     own held-out frames as well.
     """
