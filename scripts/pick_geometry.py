@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from time_budget import _Clocked, _Counting  # scripts/ is on sys.path when a script runs
 
 from silo.agent import SiloAgent
 from silo.checkpoint import load_weights, read_config
@@ -35,33 +36,6 @@ from silo.subgoals import demo_subgoals
 
 COS_BINS = ((-1.01, -0.5), (-0.5, 0.0), (0.0, 0.5), (0.5, 0.9), (0.9, 1.01))
 """Cosine bins: gripper in front of the block ... right behind it."""
-
-
-class _Counting:
-    """Env wrapper counting steps since reset (the rollout's clock)."""
-
-    def __init__(self, env: Any) -> None:
-        self.env, self.t = env, 0
-        self.action_space = env.action_space
-
-    def reset(self, **kw: Any) -> Any:
-        self.t = 0
-        return self.env.reset(**kw)
-
-    def step(self, action: np.ndarray) -> Any:
-        self.t += 1
-        return self.env.step(action)
-
-
-class _Clocked:
-    """Meta wrapper recording the env step at which each pick is made."""
-
-    def __init__(self, meta: Any, env: _Counting) -> None:
-        self.meta, self.env, self.times = meta, env, []  # type: ignore[var-annotated]
-
-    def select(self, *a: Any, **kw: Any) -> int:
-        self.times.append(self.env.t)
-        return int(self.meta.select(*a, **kw))
 
 
 def _where(x: float) -> str:
