@@ -31,9 +31,8 @@ from silo.embeddings.dataset import SceneCamera
 from silo.embeddings.position_predictor import PositionPredictor, error_stats_mm, load_predictor
 from silo.envs import geometry as geo
 from silo.envs import make_task
-from silo.evaluate import EVAL_SEED_BASE
+from silo.evaluate import evaluate
 from silo.evaluate_cli import _resolve
-from silo.rollout import rollout
 from silo.subgoals import demo_subgoals
 
 HELD_M = 0.02
@@ -102,21 +101,15 @@ def main() -> None:
     env = _Watch(make_task(cfg.task), predictor)
     agent = SiloAgent.for_env(cfg, env.env)
     load_weights(agent, path)
-    rng = np.random.default_rng(cfg.seed)
-    successes = []
-    for i, d in enumerate(demos):
-        r = rollout(
-            env,
-            demo_subgoals(cfg.task, d.frames),
-            agent.meta,
-            agent.low,
-            window_size=cfg.meta_window,
-            threshold_m=cfg.threshold_m,
-            greedy=True,
-            rng=rng,
-            seed=EVAL_SEED_BASE + i,
-        )
-        successes.append(r.success)
+    figures = evaluate(
+        env,
+        [demo_subgoals(cfg.task, d.frames) for d in demos],
+        agent.meta,
+        agent.low,
+        window_size=cfg.meta_window,
+        threshold_m=cfg.threshold_m,
+        seed=cfg.seed,
+    )
     env.close()
     rows = np.stack(env.rows)
     true, guess, eef = rows[:, 0:3], rows[:, 3:6], rows[:, 6:9]
@@ -126,7 +119,7 @@ def main() -> None:
         "checkpoint": a.checkpoint,
         "predictor": a.predictor,
         "episodes": len(demos),
-        "success_rate_true_check": float(np.mean(successes)),
+        "success_rate_true_check": float(figures["success_rate"]),
         "all": _stats(true, guess, np.ones(len(rows), dtype=bool)),
         "held": _stats(true, guess, held) if held.any() else None,
         "not_held": _stats(true, guess, ~held) if (~held).any() else None,
