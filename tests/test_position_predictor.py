@@ -118,6 +118,15 @@ def test_continue_on_new_frames_drops_shared_frames_and_refuses_wrong_init_frame
     more = train(mixed, epochs=1, seed=0, init=predictor, init_data=old)
     assert more.metrics["dropped_shared_frames"] == 40
     assert more.metrics["num_train"] + more.metrics["num_heldout"] == 40
+    assert more.metrics["dropped_frame_indices"] == list(range(40))
+    # that predictor goes on from the same file (the same 40 dropped again) ...
+    again = train(mixed, epochs=1, seed=0, init=more)
+    assert again.metrics["num_train"] + again.metrics["num_heldout"] == 40
+    assert again.metrics["updates"] == more.metrics["updates"] + -(-again.metrics["num_train"] // 4)
+    # ... and the file can name its frames when it goes on from new ones
+    newer = train(collect("obstacle-push", 40, seed=3), epochs=1, seed=0, init=more, init_data=mixed)
+    assert newer.metrics["init_data_labels_sha256"] == more.metrics["labels_sha256"]
+    assert newer.metrics["dropped_shared_frames"] == 0
     moved = dataclasses.replace(old, positions=old.positions + np.float32(0.01))
     with pytest.raises(ValueError, match="not the ones it was trained on"):
         train(moved, epochs=1, seed=0, init=predictor, init_data=moved)

@@ -58,7 +58,7 @@ def add_embeddings_subparser(subparsers: Any) -> argparse.ArgumentParser:
         "--init",
         default=None,
         help="continue from a predictor folder trained on the same --data, --seed and --holdout "
-        "(or on other frames: see --init-data)",
+        "(frames it left out are left out again; or on other frames: see --init-data)",
     )
     tr.add_argument(
         "--init-data",
@@ -136,6 +136,11 @@ def cmd_train(args: argparse.Namespace) -> int:
             f"{m['init_split_heldout_median_mm']:.1f} mm, p90 {m['init_split_heldout_p90_mm']:.1f} mm "
             f"(the init itself: mean {m['init_heldout_mean_mm']:.1f} mm); "
             f"{m['dropped_shared_frames']} frames of --data dropped as identical to frames of --init-data"
+        )
+    elif init is not None and predictor.metrics["dropped_frame_indices"]:
+        print(
+            f"{len(predictor.metrics['dropped_frame_indices'])} frames of --data left out, as when --init "
+            "was made (identical to frames of its own init)"
         )
     print(f"wrote {out}/model.safetensors, predictor.json, metrics.json")
     return 0

@@ -173,9 +173,11 @@ def train(
     before the digest existed), and any frame of `data` identical to one of them (same image and
     position) is dropped first (`metrics["dropped_shared_frames"]`), so that `init` saw no frame
     of `data`'s split, held-out or not. Training then continues on the rest of `data` with
-    `init`'s normaliser (`metrics["labels_sha256"]` is of that rest), and
+    `init`'s normaliser (`metrics["labels_sha256"]` is of that rest; `data_labels_sha256` of all
+    of `data`, `dropped_frame_indices` the indices dropped), and
     `metrics["init_split_heldout_mean_mm"]` (also median and p90) scores the result on `init`'s
-    own held-out frames as well.
+    own held-out frames as well. Such a predictor can later be continued on the same `data` (as
+    `init`), or have `data` named as its frames (as `init_data`): the same frames are dropped again.
     """
     if isinstance(data, Frames):
         frames = data
@@ -187,9 +189,14 @@ def train(
         raise ValueError(f"train: lr_schedule must be one of {', '.join(LR_SCHEDULES)} (got {lr_schedule!r})")
     if init_data is not None and init is None:
         raise ValueError("train: init_data names the frames of an init predictor; pass init too")
-    dropped = 0
+    source_sha256 = _labels_sha256(frames)
+    dropped_idx = np.zeros(0, dtype=np.int64)
+    if init is not None and init_data is None:
+        frames, dropped_idx = _as_trained(init, frames)  # the same file again: the same frames dropped
     if init is not None and init_data is not None:
-        frames, dropped = _check_init_new_frames(init, frames, init_data)
+        init_data = _as_trained(init, init_data)[0]
+        frames, dropped_idx = _check_init_new_frames(init, frames, init_data)
+    dropped = len(dropped_idx)
     size = frames.images.shape[1]
     train_idx, held_idx = split_episodes(frames.episodes, holdout, seed)
     labels_sha256 = _labels_sha256(frames)
@@ -262,6 +269,8 @@ def train(
         "holdout": holdout,
         "updates": prior_updates + total_updates,
         "labels_sha256": labels_sha256,
+        "data_labels_sha256": source_sha256,
+        "dropped_frame_indices": [int(i) for i in dropped_idx],
         "init_heldout_mean_mm": None if init is None else init.metrics.get("heldout_mean_mm"),
         **init_split,
         "seed": seed,
@@ -281,6 +290,28 @@ def _labels_sha256(frames: Frames) -> str:
     digest = hashlib.sha256(np.ascontiguousarray(frames.positions, np.float32).tobytes())
     digest.update(np.ascontiguousarray(frames.episodes, np.int64).tobytes())
     return digest.hexdigest()
+
+
+def _as_trained(predictor: PositionPredictor, frames: Frames) -> tuple[Frames, np.ndarray]:
+    """`frames` as `predictor` was trained on them, and the indices (into `frames`) left out.
+
+    A predictor continued on new frames with `init_data` may have dropped some of them (identical
+    to its init's frames); its metrics then record the digest of the whole set
+    (`data_labels_sha256`) and the dropped indices (`dropped_frame_indices`). Given that whole set
+    again, this drops the same frames, so the predictor can be continued on it (`init`) or named
+    as the frames of a later one's init (`init_data`). Any other `frames` come back as they are
+    (the callers' digest checks then accept or refuse them)."""
+    m = predictor.metrics
+    idx = np.asarray(m.get("dropped_frame_indices", []), dtype=np.int64)
+    none = np.zeros(0, dtype=np.int64)
+    if len(idx) == 0 or m.get("data_labels_sha256") != _labels_sha256(frames):
+        return frames, none
+    if idx.min() < 0 or idx.max() >= len(frames):
+        raise ValueError(f"predictor metrics: dropped_frame_indices out of range for {len(frames)} frames")
+    keep = np.ones(len(frames), dtype=bool)
+    keep[idx] = False
+    kept = Frames(frames.images[keep], frames.positions[keep], frames.episodes[keep], frames.task, frames.camera)
+    return kept, idx
 
 
 def _check_init(
@@ -323,8 +354,8 @@ def _frame_digests(frames: Frames) -> list[bytes]:
     ]
 
 
-def _check_init_new_frames(init: PositionPredictor, frames: Frames, init_data: Frames) -> tuple[Frames, int]:
-    """`frames` less any frame also in `init_data`, and how many were dropped.
+def _check_init_new_frames(init: PositionPredictor, frames: Frames, init_data: Frames) -> tuple[Frames, np.ndarray]:
+    """`frames` less any frame also in `init_data`, and the indices (into `frames`) dropped.
 
     Raise ValueError unless `init_data` is what `init` was trained on, of the same task and camera
     as `frames`, and `frames` keeps some frames of at least 2 rollouts once those are dropped.
@@ -358,9 +389,9 @@ def _check_init_new_frames(init: PositionPredictor, frames: Frames, init_data: F
             f"frames those the predictor was trained on: {'; '.join(problems)}"
         )
     if keep.all():
-        return frames, 0
+        return frames, np.zeros(0, dtype=np.int64)
     kept = Frames(frames.images[keep], frames.positions[keep], frames.episodes[keep], frames.task, frames.camera)
-    return kept, int((~keep).sum())
+    return kept, np.flatnonzero(~keep).astype(np.int64)
 
 
 # -- files ------------------------------------------------------------------------------------
