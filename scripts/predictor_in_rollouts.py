@@ -1,6 +1,6 @@
 """A position predictor's error on the frames a policy really meets, by height and grasp.
 
-    python scripts/predictor_in_rollouts.py CHECKPOINT DEMOS --predictor DIR [--num 30] [--out FILE]
+    python scripts/predictor_in_rollouts.py CHECKPOINT DEMOS --predictor DIR [--num 30] [--out FILE] [--any-embedding]
 
 Runs CHECKPOINT's greedy policies on the first `--num` held-out demonstrations (the evaluation's
 seeds) with sub-goals checked on the *true* object position, as `silo eval` does for a
@@ -88,11 +88,19 @@ def main() -> None:
     p.add_argument("--predictor", required=True)
     p.add_argument("--num", type=int, default=30)
     p.add_argument("--out", default=None)
+    p.add_argument(
+        "--any-embedding",
+        action="store_true",
+        help="also take a policy trained on another embedding (a position predictor): it is still rolled out "
+        "with sub-goals checked on the true position, as `silo eval --embedding state` does",
+    )
     a = p.parse_args()
     path = _resolve(Path(a.checkpoint))
     cfg = read_config(path)
-    if cfg.embedding != "state":
-        raise SystemExit(f"{a.checkpoint}: needs a state-embedding policy, got {cfg.embedding!r}")
+    if cfg.embedding != "state" and not a.any_embedding:
+        raise SystemExit(
+            f"{a.checkpoint}: needs a state-embedding policy, got {cfg.embedding!r} (--any-embedding to take it)"
+        )
     predictor = load_predictor(a.predictor)
     if predictor.task != cfg.task:
         raise SystemExit(f"{a.predictor} is a {predictor.task!r} predictor; the policy is {cfg.task!r}")
@@ -117,6 +125,7 @@ def main() -> None:
     held = np.linalg.norm(true - eef, axis=1) < HELD_M
     out: dict[str, Any] = {
         "checkpoint": a.checkpoint,
+        "trained_embedding": cfg.embedding,
         "predictor": a.predictor,
         "episodes": len(demos),
         "success_rate_true_check": float(figures["success_rate"]),
