@@ -235,3 +235,46 @@ def test_missing_and_unreadable_files(tmp_path: Path) -> None:
         load_frames(tmp_path / "junk.npz")
     with pytest.raises(FileNotFoundError, match=r"predictor.json"):
         load_predictor(tmp_path / "no-model")
+
+
+def test_policy_rollout_frames_and_fine_tuning_a_released_predictor(
+    predictor: PositionPredictor, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`collect --policy`: the released Pick-and-place policy's exploring rollouts, rendered; then
+    `train --init ... --init-frames-unknown` goes on from a predictor whose frames are not given."""
+    from silo.cli import main
+    from silo.demos.format import generate_split, save_demos
+    from silo.envs.geometry import BLOCK_REST_Z
+
+    demos = save_demos(
+        tmp_path / "pp.h5", generate_split("pick-and-place", "train", num=2), "pick-and-place", "train", 0
+    )
+    out = tmp_path / "policy.npz"
+    args = ["embeddings", "collect", "--task", "pick-and-place", "--frames", "60", "--seed", "3"]
+    assert main([*args, "--policy", "results/pick-and-place", "--demos", str(demos), "--out", str(out)]) == 0
+    frames = load_frames(out)
+    assert len(frames) == 60 and frames.task == "pick-and-place" and frames.episodes[0] == 0
+    assert len(np.unique(frames.episodes)) >= 2  # several rollouts (a rollout is at most 26 frames)
+    assert np.all(np.diff(frames.episodes) >= 0)
+    assert float(np.max(frames.positions[:, 2] - BLOCK_REST_Z)) > 0.02  # the policy lifts the block
+    again = tmp_path / "again.npz"
+    assert main([*args, "--policy", "results/pick-and-place", "--demos", str(demos), "--out", str(again)]) == 0
+    np.testing.assert_array_equal(load_frames(again).positions, frames.positions)  # seeded
+    capsys.readouterr()
+    push_args = [*args[:3], "obstacle-push", *args[4:], "--policy", "results/pick-and-place", "--demos", str(demos)]
+    assert main([*push_args, "--out", str(tmp_path / "x.npz")]) == 2
+    assert "is a 'pick-and-place' policy, not 'obstacle-push'" in capsys.readouterr().err
+    assert main([*args, "--policy", "results/pick-and-place", "--out", str(tmp_path / "x.npz")]) == 2
+    assert "--policy needs --demos" in capsys.readouterr().err
+    assert not (tmp_path / "x.npz").exists()
+
+    # a predictor continued on frames it never had, its own frames not given: no check, and so recorded
+    push = collect("obstacle-push", 60, seed=4)
+    more = train(push, epochs=1, seed=0, init=predictor, init_frames_unknown=True)
+    assert more.metrics["init_frames_checked"] is False and more.metrics["dropped_frame_indices"] == []
+    assert more.metrics["updates"] == predictor.metrics["updates"] + -(-more.metrics["num_train"] // 4)
+    assert train(push, epochs=1, seed=0, init=more).metrics["init_frames_checked"] is True  # then as usual
+    with pytest.raises(ValueError, match="without init_data"):
+        train(push, epochs=1, seed=0, init=predictor, init_data=push, init_frames_unknown=True)
+    with pytest.raises(ValueError, match="other frames"):
+        train(push, epochs=1, seed=0, init=predictor)  # without the flag: refused, as before

@@ -1,8 +1,10 @@
 """`silo embeddings ...`: make and train the 3D position predictor (paper App. B.4).
 
     silo embeddings collect --task T --frames N [--seed S] [--carry P] --out FILE.npz
+    silo embeddings collect --task T --frames N [--seed S] --policy CKPT [CKPT ...] --demos FILE
+        [--meta-epsilon E] --out FILE.npz
     silo embeddings train --data FILE.npz [FILE.npz ...] --epochs E [--seed S] [--batch-size B]
-        [--lr-schedule constant|cosine] [--init DIR [--init-data FILE.npz ...]] --out DIR
+        [--lr-schedule constant|cosine] [--init DIR [--init-data FILE.npz ... | --init-frames-unknown]] --out DIR
 
 `train` prints one line per epoch and the held-out error in mm, and writes DIR/model.safetensors,
 DIR/predictor.json and DIR/metrics.json. Use DIR as `silo train --embedding position-predictor
@@ -38,6 +40,20 @@ def add_embeddings_subparser(subparsers: Any) -> argparse.ArgumentParser:
         default=0.0,
         help="pick-and-place: fraction of rollouts that grasp the block and carry it, never placed (default: 0)",
     )
+    col.add_argument(
+        "--policy",
+        nargs="+",
+        default=None,
+        help="render the exploring rollouts of these trained checkpoints (taking turns) over --demos "
+        "instead of scripted motions: the frames a policy meets in the loop",
+    )
+    col.add_argument("--demos", default=None, help="with --policy: the demonstrations to follow (the train split)")
+    col.add_argument(
+        "--meta-epsilon",
+        type=float,
+        default=0.1,
+        help="with --policy: the learned meta's exploration rate (default: 0.1)",
+    )
     col.add_argument("--out", required=True, help=".npz file to write (atomically)")
     col.set_defaults(func=cmd_collect)
 
@@ -67,6 +83,12 @@ def add_embeddings_subparser(subparsers: Any) -> argparse.ArgumentParser:
         help="with --init: the frames it was trained on, when --data are new frames (none in common); "
         "its held-out frames are scored too",
     )
+    tr.add_argument(
+        "--init-frames-unknown",
+        action="store_true",
+        help="with --init: --data are new frames and the init's own frames are not at hand (a released "
+        "predictor): train on without checking that none of --data was among them (recorded in metrics.json)",
+    )
     tr.add_argument("--threads", type=int, default=0, help="torch threads (default: 0 = torch's choice)")
     tr.add_argument("--out", required=True, help="folder for the weights, predictor.json and metrics.json")
     tr.set_defaults(func=cmd_train)
@@ -77,12 +99,36 @@ def cmd_collect(args: argparse.Namespace) -> int:
     from silo.embeddings.dataset import collect
 
     start = time.perf_counter()
+    shown = [0]
 
     def progress(done: int, total: int) -> None:
-        if done % 100 == 0 or done == total:
+        if done // 100 > shown[0] // 100 or done == total:
             print(f"[{done}/{total}] {done / (time.perf_counter() - start):.1f} frames/s", flush=True)
+        shown[0] = done
 
-    frames = collect(args.task, args.frames, args.seed, args.out, progress=progress, carry=args.carry)
+    if args.policy is None and args.demos is not None:
+        raise ValueError("--demos is for --policy (the demonstrations the policies follow)")
+    if args.policy is not None:
+        from silo.checkpoint import read_config
+        from silo.embeddings.policy_frames import collect_from_policies
+        from silo.evaluate_cli import _resolve
+
+        if args.demos is None:
+            raise ValueError("--policy needs --demos (the demonstrations to follow)")
+        if args.carry:
+            raise ValueError("--carry is for scripted collection; --policy rollouts grasp as the policy does")
+        import torch
+
+        torch.set_num_threads(1)  # 2x128 MLPs and one render per frame: a second thread only contends
+        for c in args.policy:
+            task = read_config(_resolve(Path(c))).task
+            if task != args.task:
+                raise ValueError(f"--policy {c} is a {task!r} policy, not {args.task!r}")
+        frames = collect_from_policies(
+            args.policy, args.demos, args.frames, args.seed, args.out, progress=progress, meta_epsilon=args.meta_epsilon
+        )
+    else:
+        frames = collect(args.task, args.frames, args.seed, args.out, progress=progress, carry=args.carry)
     low, high = frames.positions.min(axis=0), frames.positions.max(axis=0)
     print(
         f"wrote {args.out}: {len(frames)} frames of {args.task}, {int(frames.episodes.max()) + 1} rollouts, "
@@ -109,6 +155,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     init = load_predictor(args.init) if args.init else None
     if args.init_data and init is None:
         raise ValueError("--init-data names the frames of the --init predictor; give --init too")
+    if args.init_frames_unknown and (init is None or args.init_data):
+        raise ValueError("--init-frames-unknown is for --init without --init-data")
     init_data = load_many(args.init_data) if args.init_data else None
     predictor = train(
         data,
@@ -121,6 +169,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         init=init,
         lr_schedule=args.lr_schedule,
         init_data=init_data,
+        init_frames_unknown=args.init_frames_unknown,
     )
     out = Path(args.out)
     save_predictor(predictor, out)
@@ -137,6 +186,8 @@ def cmd_train(args: argparse.Namespace) -> int:
             f"(the init itself: mean {m['init_heldout_mean_mm']:.1f} mm); "
             f"{m['dropped_shared_frames']} frames of --data dropped as identical to frames of --init-data"
         )
+    elif args.init_frames_unknown:
+        print("--init-frames-unknown: not checked that the init saw none of --data (its held-out error may flatter it)")
     elif init is not None and predictor.metrics["dropped_frame_indices"]:
         print(
             f"{len(predictor.metrics['dropped_frame_indices'])} frames of --data left out, as when --init "

@@ -154,6 +154,7 @@ def train(
     init: PositionPredictor | None = None,
     lr_schedule: str = "constant",
     init_data: Frames | None = None,
+    init_frames_unknown: bool = False,
 ) -> PositionPredictor:
     """Fit a `PositionCNN` to `data` (a `Frames`, an `.npz` path or several) for `epochs` passes.
 
@@ -178,6 +179,11 @@ def train(
     `metrics["init_split_heldout_mean_mm"]` (also median and p90) scores the result on `init`'s
     own held-out frames as well. Such a predictor can later be continued on the same `data` (as
     `init`), or have `data` named as its frames (as `init_data`): the same frames are dropped again.
+
+    `init_frames_unknown`, with `init` and no `init_data`, also says that `data` are new frames,
+    for an `init` whose own frames are not at hand (a released predictor): nothing is dropped or
+    checked against them, so the held-out error is honest only if `data` were made apart from
+    them (e.g. `silo embeddings collect --policy`); `metrics["init_frames_checked"]` is False.
     """
     if isinstance(data, Frames):
         frames = data
@@ -189,9 +195,11 @@ def train(
         raise ValueError(f"train: lr_schedule must be one of {', '.join(LR_SCHEDULES)} (got {lr_schedule!r})")
     if init_data is not None and init is None:
         raise ValueError("train: init_data names the frames of an init predictor; pass init too")
+    if init_frames_unknown and (init is None or init_data is not None):
+        raise ValueError("train: init_frames_unknown is for an init predictor given without init_data")
     source_sha256 = _labels_sha256(frames)
     dropped_idx = np.zeros(0, dtype=np.int64)
-    if init is not None and init_data is None:
+    if init is not None and init_data is None and not init_frames_unknown:
         frames, dropped_idx = _as_trained(init, frames)  # the same file again: the same frames dropped
     if init is not None and init_data is not None:
         init_data = _as_trained(init, init_data)[0]
@@ -205,7 +213,7 @@ def train(
         norm = Normaliser.fit(frames.positions[train_idx].astype(np.float64))
         model, prior_updates = PositionCNN(size), 0
     else:
-        if init_data is None:
+        if init_data is None and not init_frames_unknown:
             _check_init(init, frames, seed, holdout, labels_sha256, (len(train_idx), len(held_idx)))
         norm, model = init.normaliser, copy.deepcopy(init.model)
         m = init.metrics
@@ -272,6 +280,7 @@ def train(
         "data_labels_sha256": source_sha256,
         "dropped_frame_indices": [int(i) for i in dropped_idx],
         "init_heldout_mean_mm": None if init is None else init.metrics.get("heldout_mean_mm"),
+        "init_frames_checked": None if init is None else not init_frames_unknown,
         **init_split,
         "seed": seed,
         "train_s": train_s,
