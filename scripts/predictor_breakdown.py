@@ -1,6 +1,6 @@
 """Where a position predictor errs: held-out error (mm) by the object's height above the table.
 
-    python scripts/predictor_breakdown.py --data SHARD [SHARD ...] --predictor DIR [--out FILE.json]
+    python scripts/predictor_breakdown.py --data SHARD [SHARD ...] --predictor DIR [--all-frames] [--out FILE.json]
 
 `--data` must be the frames files DIR was trained on, in the same order, so that
 `split_episodes` with DIR's `seed` and `holdout` gives back its held-out rollouts. Each held-out
@@ -8,7 +8,8 @@ frame is binned by the true object centre's height above its resting height
 (`silo.envs.geometry.BLOCK_REST_Z`; cm bins below); per bin it prints and writes the number of
 frames and the mean / median / p90 xyz error, and the mean error of z alone, in mm. For
 Pick-and-place this separates the frames with the block on the table from those with it lifted
-in the gripper.
+in the gripper. `--all-frames` scores every frame of `--data` instead: for frames DIR never
+trained on (a new collection).
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", nargs="+", required=True, help="frames files DIR was trained on, in order")
     ap.add_argument("--predictor", required=True, help="predictor folder (its held-out split is used)")
+    ap.add_argument("--all-frames", action="store_true", help="score all frames of --data (new frames)")
     ap.add_argument("--out", default="", help="JSON file to write (optional)")
     args = ap.parse_args()
     pred = load_predictor(args.predictor)
@@ -39,13 +41,14 @@ def main() -> int:
     frames = load_many(args.data)
     if frames.task != pred.task:
         raise SystemExit(f"{args.predictor} is a {pred.task!r} predictor; the frames are {frames.task!r}")
-    _, held = split_episodes(frames.episodes, holdout, seed)
+    held = np.arange(len(frames)) if args.all_frames else split_episodes(frames.episodes, holdout, seed)[1]
     true = frames.positions[held].astype(np.float64)
     guess = pred.predict(frames.images[held]).astype(np.float64)
     height_cm = (true[:, 2] - geo.BLOCK_REST_Z) * 100.0
     report: dict[str, object] = {
         "predictor": args.predictor,
         "data": args.data,
+        "frames_scored": "all" if args.all_frames else "held-out split",
         "heldout_frames": int(len(held)),
         "all": error_stats_mm(guess, true),
     }
