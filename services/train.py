@@ -400,6 +400,11 @@ def run_distributed(
     start_env_steps = 0  # where this driver's run starts counting env steps (a resume: the checkpoint's)
     if opts.actors < 1:
         raise ValueError(f"--actors must be >= 1, got {opts.actors}")
+    if cfg.embedding_refresh_every > 0:
+        raise ValueError(
+            "config field 'embedding_refresh_every': refreshing the position predictor is a local-runner "
+            "feature (`silo train` without --distributed); the distributed actors' frames do not reach the learner"
+        )
     out = Path(out).resolve()
     ckpt = out / "checkpoint"
     if resume:

@@ -75,12 +75,14 @@ class SiloAgent:
         return self.episodes < self.cfg.random_action_episodes
 
     # -- learning ----------------------------------------------------------------------
-    def observe(self, result: RolloutResult) -> None:
-        """Store one episode's low-level and meta experience and update normalisers."""
-        self.low_replay.add(result.low)
+    def observe(self, result: RolloutResult) -> int:
+        """Store one episode's low-level and meta experience and update normalisers; returns the
+        low-level replay slot the episode went to."""
+        slot = self.low_replay.add(result.low)
         for tr in result.meta:
             self.meta_replay.add(tr)
         self.note_episode(result.low, result.meta, result.env_steps)
+        return slot
 
     def note_episode(self, low: LowEpisode, meta: list[MetaTransition], env_steps: int) -> None:
         """Everything `observe` does except the replay adds: normalisers, counters, epsilon.

@@ -4,7 +4,8 @@ Layout of `<run>/checkpoint/`:
 - `weights.safetensors`: every parameter and buffer (including target networks, normalisers);
 - `optim.pt`: optimiser states and the torch RNG (read back with `weights_only=True`);
 - `replay.npz`: both replays as plain arrays (`allow_pickle=False`);
-- `state.json`: counters and the numpy RNG state; `config.json`: the run's `TrainConfig`.
+- `state.json`: counters and the numpy RNG state; `config.json`: the run's `TrainConfig`;
+- `embedding/` (runs that refresh their position predictor only): `silo.embeddings.refresh`.
 A checkpoint is written into a temporary sibling folder and renamed into place, so a crash
 leaves either the old checkpoint or the new one, never a mix.
 """
@@ -15,6 +16,7 @@ import json
 import os
 import shutil
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -42,8 +44,8 @@ def _write_dir(final: Path, write: Any) -> None:
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes 0700; a checkpoint is ordinary data
-        for f in tmp.iterdir():
-            os.chmod(f, 0o666 & ~umask)
+        for f in tmp.rglob("*"):
+            os.chmod(f, (0o777 if f.is_dir() else 0o666) & ~umask)
         old = final.with_name(final.name + ".old")
         if final.exists():
             if old.exists():
@@ -57,8 +59,20 @@ def _write_dir(final: Path, write: Any) -> None:
         raise
 
 
-def save_checkpoint(agent: SiloAgent, final: Path, extra: dict[str, Any] | None = None) -> None:
+def save_checkpoint(
+    agent: SiloAgent,
+    final: Path,
+    extra: dict[str, Any] | None = None,
+    extra_dirs: dict[str, Callable[[Path], None]] | None = None,
+) -> None:
+    """Write the agent's full training state to `final` atomically (a new folder swapped in).
+
+    `extra` goes into state.json; each `extra_dirs` entry name -> writer fills the sub-folder
+    `name` (e.g. the predictor refresh's `embedding/`), inside the same atomic swap."""
+
     def write(tmp: Path) -> None:
+        for name, write_dir in (extra_dirs or {}).items():
+            write_dir(tmp / name)
         save_file(agent.weights(), str(tmp / WEIGHTS))
         torch.save(agent.optimizer_state(), tmp / "optim.pt")
         arrays = {f"low.{k}": v for k, v in agent.low_replay.state().items()}

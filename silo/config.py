@@ -90,6 +90,17 @@ class TrainConfig:
     rendered frames, paper App. B.4; see `silo embeddings`)."""
     embedding_weights: str = ""
     """Folder written by `silo embeddings train`; required when embedding is position-predictor."""
+    embedding_refresh_every: int = 0
+    """Environment steps between refreshes of the position predictor on the run's own rendered
+    frames and true positions (`silo.embeddings.refresh`); 0 = a fixed predictor (the paper's)."""
+    embedding_refresh_frames: int = 15_000
+    """Frames of the latest training episodes kept for refreshing (128x128x3 uint8: 49 KB each)."""
+    embedding_refresh_samples: int = 3_000
+    """Frames drawn (with replacement) from the kept ones for each refresh's gradient steps."""
+    embedding_refresh_batch: int = 16
+    """Mini-batch size of the refresh's Adam steps."""
+    embedding_refresh_lr: float = 2e-4
+    """Adam learning rate of the refresh (constant; the optimiser's state carries over)."""
 
     def __post_init__(self) -> None:
         if self.threshold_m == 0.0 and self.task in TASK_THRESHOLDS_M:
@@ -121,6 +132,15 @@ class TrainConfig:
                 self.embedding != "position-predictor" or bool(self.embedding_weights),
                 "embedding_weights must be set when embedding is position-predictor",
             ),
+            (self.embedding_refresh_every >= 0, "embedding_refresh_every must be >= 0 (0 = off)"),
+            (
+                self.embedding_refresh_every == 0 or self.embedding == "position-predictor",
+                "embedding_refresh_every needs embedding position-predictor (the state embedding has no predictor)",
+            ),
+            (self.embedding_refresh_frames > 0, "embedding_refresh_frames must be > 0"),
+            (self.embedding_refresh_samples > 0, "embedding_refresh_samples must be > 0"),
+            (self.embedding_refresh_batch > 0, "embedding_refresh_batch must be > 0"),
+            (self.embedding_refresh_lr > 0.0, "embedding_refresh_lr must be > 0"),
         ]
         for ok, message in checks:
             if not ok:

@@ -37,6 +37,14 @@ def run_eval(
     cfg = read_config(path)
     if embedding is not None:
         cfg = dataclasses.replace(cfg, embedding=embedding[0], embedding_weights=embedding[1])
+    elif cfg.embedding_refresh_every > 0:  # the predictor as refreshed up to this checkpoint
+        refreshed = path / "embedding"
+        if not (refreshed / "predictor.json").is_file():
+            raise FileNotFoundError(
+                f"{path}: the run refreshed its position predictor but {refreshed} holds none "
+                "(pass --embedding / --embedding-weights to check it on another)"
+            )
+        cfg = dataclasses.replace(cfg, embedding_weights=str(refreshed))
     torch.set_num_threads(cfg.torch_threads)
     demos_file = demos or cfg.eval_demos
     demo_list = load_demos(demos_file)

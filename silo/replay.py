@@ -132,6 +132,16 @@ class EpisodeReplay:
         return self._store.inserted
 
     @property
+    def capacity(self) -> int:
+        return self._store.capacity
+
+    def achieved(self, slot: int) -> np.ndarray:
+        """A copy of the achieved goals (T+1, goal_dim) of the episode in `slot`."""
+        if not 0 <= slot < len(self):
+            raise IndexError(f"achieved: slot {slot} is not a stored episode (0..{len(self) - 1})")
+        return self._store.data["achieved"][slot, : int(self._store.data["length"][slot]) + 1].copy()
+
+    @property
     def num_steps(self) -> int:
         return int(self._store.data["length"][: self._store.size].sum())
 
@@ -141,7 +151,8 @@ class EpisodeReplay:
     def load_state(self, state: dict[str, np.ndarray]) -> None:
         self._store.load_state(state)
 
-    def add(self, ep: LowEpisode) -> None:
+    def add(self, ep: LowEpisode) -> int:
+        """Store `ep` (overwriting the oldest episode once full); returns the slot it went to."""
         if ep.length > self.max_len:
             raise ValueError(f"episode of {ep.length} steps exceeds max_len {self.max_len}")
         slot = self._store._slot()
@@ -152,6 +163,19 @@ class EpisodeReplay:
         d["actions"][slot, :t] = ep.actions
         d["length"][slot] = t
         d["terminated"][slot] = float(ep.terminated)
+        return slot
+
+    def relabel_achieved(self, slot: int, achieved: np.ndarray) -> None:
+        """Replace the achieved goals (T+1, goal_dim) of the episode in `slot` (a refreshed embedding)."""
+        d = self._store.data
+        if not 0 <= slot < len(self):
+            raise IndexError(f"relabel_achieved: slot {slot} is not a stored episode (0..{len(self) - 1})")
+        t = int(d["length"][slot])
+        if achieved.shape != (t + 1, d["achieved"].shape[-1]) or not np.all(np.isfinite(achieved)):
+            raise ValueError(
+                f"relabel_achieved: expected finite ({t + 1}, {d['achieved'].shape[-1]}), got {achieved.shape}"
+            )
+        d["achieved"][slot, : t + 1] = achieved
 
     def sample(self, batch_size: int, her_p: float, rng: np.random.Generator) -> LowBatch:
         """Sample steps uniformly over stored steps; relabel each goal with prob `her_p`.

@@ -97,6 +97,41 @@ class _StopRequest:
             signal.signal(sig, handler)
 
 
+EMBEDDING_DIR = "embedding"
+"""The checkpoint sub-folder of a run that refreshes its position predictor."""
+
+
+def _refresher(cfg: TrainConfig, env: Any) -> Any:
+    """A `PredictorRefresher` recording `env`'s training frames, or None when not refreshing."""
+    if cfg.embedding_refresh_every == 0:
+        return None
+    from silo.embeddings.refresh import PredictorRefresher, RefreshSettings
+
+    if not hasattr(env, "take_episode"):
+        raise ValueError("embedding_refresh_every: the env has no position-predictor embedding to refresh")
+    settings = RefreshSettings(
+        cfg.embedding_refresh_frames,
+        cfg.embedding_refresh_samples,
+        cfg.embedding_refresh_batch,
+        cfg.embedding_refresh_lr,
+        cfg.threshold_m,
+    )
+    return PredictorRefresher(env.predictor, settings)
+
+
+def _log_refresh(out: Path, log: MetricsLog, env_steps: int, stats: dict[str, float]) -> None:
+    """One row of `embedding_refresh.csv` and `embedding/...` TensorBoard scalars per refresh."""
+    row = {"env_steps": env_steps, **{k: round(v, 5) for k, v in stats.items()}}
+    path = out / "embedding_refresh.csv"
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(row))
+        if new:
+            w.writeheader()
+        w.writerow(row)
+    log.scalars(env_steps, {f"embedding/{k}": float(v) for k, v in stats.items()})
+
+
 def train(
     cfg: TrainConfig,
     out: Path,
@@ -128,10 +163,16 @@ def train(
     elif ckpt.exists():
         raise FileExistsError(f"{out} already holds a run; pass --resume to continue it or pick another --out")
     (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
+    refresher = _refresher(cfg, env)
+    if resume and refresher is not None:
+        refresher.load(ckpt / EMBEDDING_DIR)
+    extra_dirs = None if refresher is None else {EMBEDDING_DIR: refresher.save}
     log = MetricsLog(out)
     recent: deque[tuple[int, int, bool]] = deque(maxlen=50)
     next_eval = (agent.env_steps // cfg.eval_every + 1) * cfg.eval_every
     next_ckpt = (agent.env_steps // cfg.checkpoint_every + 1) * cfg.checkpoint_every
+    every = cfg.embedding_refresh_every
+    next_refresh = (agent.env_steps // every + 1) * every if every else 0
     bar = tqdm(total=cfg.steps, initial=agent.env_steps, disable=not progress, unit="step", smoothing=0.05)
     start, start_steps = time.monotonic(), agent.env_steps
     stats: dict[str, float] = {}
@@ -171,6 +212,8 @@ def train(
     with _StopRequest() as stop:  # a signal ends the loop at an episode boundary
         while agent.env_steps < cfg.steps and stop.requested is None:
             demo = train_demos[int(agent.rng.integers(len(train_demos)))]
+            if refresher is not None:
+                env.record = True  # this episode's frames (not the evaluations') train the predictor
             res = rollout(
                 env,
                 demo,
@@ -183,7 +226,13 @@ def train(
                 seed=int(agent.rng.integers(2**31)),
                 random_actions=agent.exploring(),
             )
-            agent.observe(res)
+            slot = agent.observe(res)
+            if refresher is not None:
+                env.record = False
+                refresher.add(agent.low_replay.inserted - 1, slot, *env.take_episode())
+                if agent.env_steps >= next_refresh:
+                    next_refresh += every
+                    _log_refresh(out, log, agent.env_steps, refresher.refresh(agent.low_replay, agent.rng))
             recent.append((len(res.chosen), res.subgoals_reached, res.success))
             if agent.ready():
                 stats = agent.update()
@@ -200,17 +249,17 @@ def train(
                 run_eval(cfg.eval_num)
             if agent.env_steps >= next_ckpt:
                 next_ckpt += cfg.checkpoint_every
-                save_checkpoint(agent, ckpt)
+                save_checkpoint(agent, ckpt, extra_dirs=extra_dirs)
     bar.close()
     try:
         if agent.env_steps < cfg.steps:  # stopped by a signal
-            save_checkpoint(agent, ckpt)
+            save_checkpoint(agent, ckpt, extra_dirs=extra_dirs)
             raise TrainingInterrupted(
                 f"{stop.requested}: checkpointed at {agent.env_steps} env steps in {ckpt}; "
                 f"continue with `silo train --out {out} --resume`"
             )
         final = run_eval(len(eval_demos))
-        save_checkpoint(agent, ckpt)
+        save_checkpoint(agent, ckpt, extra_dirs=extra_dirs)
         (out / "final_eval.json").write_text(json.dumps(final, indent=2))
     finally:
         log.close()

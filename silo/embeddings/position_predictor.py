@@ -476,13 +476,32 @@ class PositionPredictorEmbedding(gym.Wrapper[np.ndarray, np.ndarray, np.ndarray,
         self.predictor = predictor
         self.camera = SceneCamera(scene, predictor.camera, predictor.model.size)
         self.last_frame: np.ndarray | None = None
+        self.record = False
+        """When True, every frame of an episode and its true xyz are kept (`take_episode`)."""
+        self._frames: list[np.ndarray] = []
+        self._truth: list[np.ndarray] = []
 
     @property
     def max_episode_steps(self) -> int:
         return int(getattr(self.env, "max_episode_steps"))  # noqa: B009
 
-    def _embed(self, info: dict[str, Any]) -> dict[str, Any]:
+    def take_episode(self) -> tuple[np.ndarray, np.ndarray]:
+        """The frames (T+1, H, W, 3) uint8 and true xyz (T+1, 3) of the episode since the last
+        reset while `record` was on, one per `info["achieved_goal"]` the episode produced; the
+        record is then emptied. Raises ValueError when nothing was recorded."""
+        if not self._frames:
+            raise ValueError("take_episode: no frames recorded (set `record` before the episode's reset)")
+        frames, truth = np.stack(self._frames), np.stack(self._truth)
+        self._frames, self._truth = [], []
+        return frames, truth
+
+    def _embed(self, info: dict[str, Any], reset: bool = False) -> dict[str, Any]:
         self.last_frame = self.camera.render()
+        if reset:
+            self._frames, self._truth = [], []
+        if self.record:
+            self._frames.append(self.last_frame)
+            self._truth.append(np.asarray(info["achieved_goal"], dtype=np.float64).copy())
         info = dict(info)
         info["true_achieved_goal"] = info["achieved_goal"]
         info["achieved_goal"] = self.predictor.predict(self.last_frame)
@@ -492,7 +511,7 @@ class PositionPredictorEmbedding(gym.Wrapper[np.ndarray, np.ndarray, np.ndarray,
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         obs, info = self.env.reset(seed=seed, options=options)
-        return obs, self._embed(info)
+        return obs, self._embed(info, reset=True)
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
