@@ -198,9 +198,11 @@ class PredictorRefresher:
         (folder / COUNTERS_FILE).write_text(json.dumps(counters))
 
     def load(self, folder: Path) -> None:
-        """Restore what `save` wrote: the weights into `self.predictor` in place, Adam, frames."""
+        """Restore what `save` wrote: the weights into `self.predictor` in place, Adam, frames.
+        Leaves torch's global RNG as it was (a resumed run's policy sampling depends on it)."""
         try:
-            saved = load_predictor(folder)
+            with torch.random.fork_rng(devices=[]):  # building the network draws from torch's RNG
+                saved = load_predictor(folder)
             self.predictor.model.load_state_dict(saved.model.state_dict())
             self.predictor.metrics = saved.metrics
             self.optimizer.load_state_dict(torch.load(folder / OPTIM_FILE, weights_only=True))
