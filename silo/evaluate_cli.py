@@ -36,7 +36,10 @@ def run_eval(
     path = _resolve(checkpoint)
     cfg = read_config(path)
     if embedding is not None:
-        cfg = dataclasses.replace(cfg, embedding=embedding[0], embedding_weights=embedding[1])
+        # checked on another embedding: the run's predictor refresh does not apply to it
+        cfg = dataclasses.replace(
+            cfg, embedding=embedding[0], embedding_weights=embedding[1], embedding_refresh_every=0
+        )
     elif cfg.embedding_refresh_every > 0:  # the predictor as refreshed up to this checkpoint
         refreshed = path / "embedding"
         if not (refreshed / "predictor.json").is_file():

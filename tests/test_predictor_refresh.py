@@ -187,6 +187,8 @@ def test_refreshed_training_resumes_exactly_and_eval_uses_the_refreshed_predicto
     result = run_eval(whole, str(test_file), None)
     assert result["embedding_weights"] == str(whole / "checkpoint" / "embedding")
     assert 0.0 <= result["success_rate"] <= 1.0 and "true_position_check" in result
+    truth = run_eval(whole, str(test_file), None, embedding=("state", ""))  # the true position instead
+    assert truth["embedding"] == "state" and "true_position_check" not in truth
     for f in (whole / "checkpoint" / "embedding").iterdir():
         f.unlink()
     with pytest.raises(FileNotFoundError, match="refreshed its position predictor"):
