@@ -193,3 +193,13 @@ def test_refreshed_training_resumes_exactly_and_eval_uses_the_refreshed_predicto
         f.unlink()
     with pytest.raises(FileNotFoundError, match="refreshed its position predictor"):
         run_eval(whole, str(test_file), None)
+
+
+def test_the_distributed_runner_refuses_a_refresh(tmp_path: Path) -> None:
+    """Its actors' frames never reach the learner: refused before anything starts."""
+    from services.train import run_distributed
+
+    cfg = TrainConfig(embedding="position-predictor", embedding_weights=str(RELEASED), embedding_refresh_every=100)
+    with pytest.raises(ValueError, match="'embedding_refresh_every': refreshing the position predictor is a local"):
+        run_distributed(cfg, tmp_path / "run")
+    assert not (tmp_path / "run").exists()
