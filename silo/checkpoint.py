@@ -5,7 +5,7 @@ Layout of `<run>/checkpoint/`:
 - `optim.pt`: optimiser states and the torch RNG (read back with `weights_only=True`);
 - `replay.npz`: both replays as plain arrays (`allow_pickle=False`);
 - `state.json`: counters and the numpy RNG state; `config.json`: the run's `TrainConfig`;
-- `embedding/` (runs that refresh their position predictor only): `silo.embeddings.refresh`.
+- `embedding/` (`EMBEDDING_DIR`; runs that refresh their position predictor only): `silo.embeddings.refresh`.
 A checkpoint is written into a temporary sibling folder and renamed into place, so a crash
 leaves either the old checkpoint or the new one, never a mix.
 """
@@ -29,6 +29,8 @@ from silo.config import TrainConfig
 
 WEIGHTS = "weights.safetensors"
 CONFIG = "config.json"
+EMBEDDING_DIR = "embedding"
+"""The sub-folder holding a refreshed position predictor's state (`silo.embeddings.refresh`)."""
 
 
 class CheckpointError(ValueError):

@@ -9,7 +9,7 @@ from typing import Any
 import torch
 
 from silo.agent import SiloAgent
-from silo.checkpoint import load_weights, read_config
+from silo.checkpoint import EMBEDDING_DIR, load_weights, read_config
 from silo.demos.format import frames_digest, load_demos
 from silo.embeddings import wrap_env
 from silo.envs import make_task
@@ -41,7 +41,7 @@ def run_eval(
             cfg, embedding=embedding[0], embedding_weights=embedding[1], embedding_refresh_every=0
         )
     elif cfg.embedding_refresh_every > 0:  # the predictor as refreshed up to this checkpoint
-        refreshed = path / "embedding"
+        refreshed = path / EMBEDDING_DIR
         if not (refreshed / "predictor.json").is_file():
             raise FileNotFoundError(
                 f"{path}: the run refreshed its position predictor but {refreshed} holds none "

@@ -21,21 +21,35 @@ import sys
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
 from silo.agent import SiloAgent
-from silo.checkpoint import load_checkpoint, save_checkpoint
+from silo.checkpoint import EMBEDDING_DIR, load_checkpoint, save_checkpoint
 from silo.config import TrainConfig
 from silo.embeddings import wrap_env
 from silo.envs import make_task
 from silo.evaluate import evaluate
 from silo.rollout import rollout
+
+if TYPE_CHECKING:
+    from silo.embeddings.refresh import PredictorRefresher
+
+
+def append_csv_row(path: Path, values: dict[str, Any]) -> None:
+    """Append one row to the CSV file `path`, writing the header first if the file is new."""
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(values))
+        if new:
+            w.writeheader()
+        w.writerow(values)
 
 
 class MetricsLog:
@@ -52,12 +66,7 @@ class MetricsLog:
             self.tb.add_scalar(k, v, step)
 
     def row(self, values: dict[str, Any]) -> None:
-        new = not self.csv_path.exists()
-        with self.csv_path.open("a", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(values))
-            if new:
-                w.writeheader()
-            w.writerow(values)
+        append_csv_row(self.csv_path, values)
 
     def close(self) -> None:
         self.tb.close()
@@ -97,11 +106,7 @@ class _StopRequest:
             signal.signal(sig, handler)
 
 
-EMBEDDING_DIR = "embedding"
-"""The checkpoint sub-folder of a run that refreshes its position predictor."""
-
-
-def _refresher(cfg: TrainConfig, env: Any) -> Any:
+def _refresher(cfg: TrainConfig, env: Any) -> PredictorRefresher | None:
     """A `PredictorRefresher` recording `env`'s training frames, or None when not refreshing."""
     if cfg.embedding_refresh_every == 0:
         return None
@@ -121,14 +126,9 @@ def _refresher(cfg: TrainConfig, env: Any) -> Any:
 
 def _log_refresh(out: Path, log: MetricsLog, env_steps: int, stats: dict[str, float]) -> None:
     """One row of `embedding_refresh.csv` and `embedding/...` TensorBoard scalars per refresh."""
-    row = {"env_steps": env_steps, **{k: round(v, 5) for k, v in stats.items()}}
-    path = out / "embedding_refresh.csv"
-    new = not path.exists()
-    with path.open("a", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(row))
-        if new:
-            w.writeheader()
-        w.writerow(row)
+    append_csv_row(
+        out / "embedding_refresh.csv", {"env_steps": env_steps, **{k: round(v, 5) for k, v in stats.items()}}
+    )
     log.scalars(env_steps, {f"embedding/{k}": float(v) for k, v in stats.items()})
 
 
@@ -166,7 +166,9 @@ def train(
     refresher = _refresher(cfg, env)
     if resume and refresher is not None:
         refresher.load(ckpt / EMBEDDING_DIR)
-    extra_dirs = None if refresher is None else {EMBEDDING_DIR: refresher.save}
+    extra_dirs: dict[str, Callable[[Path], None]] | None = (
+        None if refresher is None else {EMBEDDING_DIR: refresher.save}
+    )
     log = MetricsLog(out)
     recent: deque[tuple[int, int, bool]] = deque(maxlen=50)
     next_eval = (agent.env_steps // cfg.eval_every + 1) * cfg.eval_every

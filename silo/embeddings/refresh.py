@@ -109,6 +109,7 @@ class PredictorRefresher:
         return ep, np.arange(int(lengths.sum())) - starts[ep]
 
     def _gather(self, ep: np.ndarray, fr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Frames and true xyz at (episode index, frame index) pairs of `_flat`."""
         kept = list(self._kept)
         images = np.stack([kept[e].frames[f] for e, f in zip(ep, fr, strict=True)])
         truth = np.stack([kept[e].truth[f] for e, f in zip(ep, fr, strict=True)])
@@ -126,10 +127,10 @@ class PredictorRefresher:
         new = slice(len(ep) - self.new_frames, len(ep))
         stats: dict[str, float] = {"new_frames": float(self.new_frames), "kept_frames": float(len(ep))}
         if self.new_frames > 0:
-            images, truth = self._gather(ep[new], fr[new])
-            before = pred.predict(images)
-            err = np.linalg.norm(before - truth, axis=1)
-            stats.update({f"new_{k}": v for k, v in error_stats_mm(before, truth).items()})
+            new_images, new_truth = self._gather(ep[new], fr[new])
+            before = pred.predict(new_images)
+            err = np.linalg.norm(before - new_truth, axis=1)
+            stats.update({f"new_{k}": v for k, v in error_stats_mm(before, new_truth).items()})
             stats["new_within_threshold"] = float(np.mean(err < s.threshold_m))
         mean = torch.as_tensor(pred.normaliser.mean, dtype=torch.float32)
         std = torch.as_tensor(pred.normaliser.std, dtype=torch.float32)
@@ -148,8 +149,8 @@ class PredictorRefresher:
         self.updates += steps
         stats["train_loss"] = total / steps
         if self.new_frames > 0:
-            images, truth = self._gather(ep[new], fr[new])
-            stats.update({f"new_after_{k}": v for k, v in error_stats_mm(pred.predict(images), truth).items()})
+            after = pred.predict(new_images)
+            stats.update({f"new_after_{k}": v for k, v in error_stats_mm(after, new_truth).items()})
         stats.update(self._relabel(replay))
         self.refreshes += 1
         self.new_frames = 0
