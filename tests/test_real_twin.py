@@ -26,7 +26,9 @@ from silo.demos.splits import generate_split
 from silo.envs import geometry as geo
 from silo.envs import make_task
 from silo.envs import real_twin as rt
+from silo.evaluate import EVAL_SEED_BASE
 from silo.replay import EpisodeReplay, LowEpisode
+from silo.testing.twin_pusher import MOTION_PER_UNIT_M, TwinPusher
 
 ENV_ID = "silo/ObstaclePushReal-v1"
 TASK = "obstacle-push-real"
@@ -44,75 +46,7 @@ def splits() -> dict[str, list[Any]]:
     return {split: generate_split(TASK, split) for split in ("train", "test")}
 
 
-# -- scripted closed-loop pusher ------------------------------------------------------------
-
-CONTACT_M = 0.026
-"""Gripper site to block centre along the push when the closed fingers touch the block."""
-PASS_Y_M = 0.064
-"""|y| of the block centre while it passes the obstacle (0.045 touches it when unturned)."""
-DIAGONAL_RAD = float(np.deg2rad(28.0))
-"""The first leg heads out at 28 degrees: within the gripper's 30-degree turn, so the pusher
-face stays square to the push, and steep enough to clear the obstacle 15 cm ahead."""
-MOTION_PER_UNIT_M = 0.029
-"""Gripper motion per step per unit action (measured at 10 Hz)."""
-
-
-def _unit(v: np.ndarray) -> np.ndarray:
-    n = float(np.linalg.norm(v))
-    return v / n if n > 1e-9 else np.zeros_like(v)
-
-
-def plan_push(block: np.ndarray, goal: np.ndarray) -> list[np.ndarray]:
-    """Block-centre waypoints (xy, m): out at `DIAGONAL_RAD` to the pass line on the goal's side,
-    along it past the obstacle (unless the goal is beyond the line), then to the goal."""
-    side = 1.0 if goal[1] >= 0 else -1.0
-    out = np.array([block[0] + (PASS_Y_M - side * block[1]) / np.tan(DIAGONAL_RAD), side * PASS_Y_M])
-    past = np.array([rt.obstacle_center()[0] + 0.045, side * PASS_Y_M])
-    if side * goal[1] >= PASS_Y_M or out[0] >= past[0]:
-        return [block, out, goal]
-    return [block, out, past, goal]
-
-
-class Pusher:
-    """(dx, dy, dtheta) from each observation: pure pursuit of the block along `plan_push`'s legs
-    (a leg ends once the block passes its end), the gripper held square behind the block to
-    the push direction and turned to face it."""
-
-    def __init__(self, block: np.ndarray, goal: np.ndarray, lookahead_m: float = 0.03, speed_m: float = 0.025):
-        self.path = plan_push(np.asarray(block, float), np.asarray(goal, float))
-        self.goal = np.asarray(goal, float)
-        self.lookahead_m, self.speed_m, self.leg = lookahead_m, speed_m, 0
-
-    def _direction(self, block: np.ndarray) -> np.ndarray:
-        while self.leg < len(self.path) - 2:
-            a, b = self.path[self.leg], self.path[self.leg + 1]
-            if (block - a) @ (b - a) / ((b - a) @ (b - a)) < 1.0:
-                break
-            self.leg += 1
-        a, b = self.path[self.leg], self.path[self.leg + 1]
-        u, length = _unit(b - a), float(np.linalg.norm(b - a))
-        ahead = float((block - a) @ u) + self.lookahead_m
-        carrot = a + u * (min(ahead, length) if self.leg == len(self.path) - 2 else ahead)
-        return _unit(carrot - block) if np.linalg.norm(carrot - block) > 1e-3 else u
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        block, eef, yaw = obs[:2].astype(float), obs[4:6].astype(float), float(obs[6])
-        dist = float(np.linalg.norm(self.goal - block))
-        if dist < 0.006:
-            return np.zeros(3, np.float32)
-        d = self._direction(block)
-        n = np.array([-d[1], d[0]])
-        along, lateral = float((eef - block) @ d), float((eef - block) @ n)
-        if along < -0.015 and abs(lateral) < 0.008:  # behind the block, on the line: push
-            want = block - d * CONTACT_M + d * min(self.speed_m, dist)
-        elif along < -0.015:  # behind but off the line: line up, a little back
-            want = block - d * (CONTACT_M + 0.012)
-        else:  # beside or ahead of it: go round
-            want = block + n * (np.sign(lateral) or 1.0) * 0.06 - d * 0.02
-        move = (want - eef) / MOTION_PER_UNIT_M
-        move = move / max(1.0, float(np.max(np.abs(move))))
-        turn = float(np.clip(np.arctan2(d[1], d[0]), -rt.MAX_YAW_RAD, rt.MAX_YAW_RAD))
-        return np.array([move[0], move[1], np.clip((turn - yaw) / rt.YAW_STEP_RAD, -1, 1)], np.float32)
+# -- scripted closed-loop pusher (silo.testing.twin_pusher) -------------------------------
 
 
 def _overlaps_obstacle(block_xy: np.ndarray, yaw: float, tol_m: float = 0.001) -> bool:
@@ -387,7 +321,7 @@ def test_cli_generates_the_test_split(tmp_path: Path, capsys: pytest.CaptureFixt
 def test_scripted_push_goes_around_the_obstacle_to_the_goal(env: Any, goal: tuple[float, float]) -> None:
     obs, _ = env.reset(seed=0)
     target = np.array(goal)
-    pusher = Pusher(obs[:2], target)
+    pusher = TwinPusher(obs[:2], target)
     reached_at = None
     for t in range(1, 31):
         obs, _, terminated, truncated, info = env.step(pusher(obs))
@@ -399,3 +333,23 @@ def test_scripted_push_goes_around_the_obstacle_to_the_goal(env: Any, goal: tupl
         if truncated:
             break
     assert reached_at is not None, f"block ended at {obs[:2]}, goal {goal}"
+
+
+def test_scripted_push_reaches_held_out_demos_final_frames(env: Any, splits: dict[str, list[Any]]) -> None:
+    """The held-out demonstrations' goals are within the twin's 30 steps: the scripted pusher,
+    from the evaluation's start seeds, reaches the final frame of at least 4 of the first 6
+    (5 when measured; 19 of all 20, `scripts/twin_scripted_pusher.py`)."""
+    reached = 0
+    for i, demo in enumerate(splits["test"][:6]):
+        obs, _ = env.reset(seed=EVAL_SEED_BASE + i)
+        target = demo.positions[-1, :2].astype(float)
+        pusher = TwinPusher(obs[:2], target)
+        for _ in range(30):
+            obs, _, terminated, truncated, info = env.step(pusher(obs))
+            if np.linalg.norm(info["achieved_goal"][:2] - target) < env.unwrapped.subgoal_threshold_m:
+                reached += 1
+                break
+            assert not terminated
+            if truncated:
+                break
+    assert reached >= 4, f"reached {reached} of 6 held-out final frames"
