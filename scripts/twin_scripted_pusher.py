@@ -1,6 +1,7 @@
 """Is the real-robot twin solvable in its 30 steps? A scripted pusher on the held-out goals.
 
-    python scripts/twin_scripted_pusher.py DEMOS [--target final|first-behind] [--num N] [--out FILE]
+    python scripts/twin_scripted_pusher.py DEMOS [--target final|first-behind] [--checkpoint RUN]
+        [--num N] [--out FILE]
 
 The learned runs on `obstacle-push-real` reach the final demo frame in 0-10% of the held-out
 demos. This script separates "the task cannot be done in 30 steps" from "the learner has not
@@ -11,25 +12,35 @@ square to each push. The target is each demonstration's final frame (`final`, th
 or its first frame wholly past the obstacle's far face (`first-behind`, the hardest pick the
 learned meta makes there: it lies in the obstacle's shadow). Episodes start from the
 evaluation's seeds (`EVAL_SEED_BASE + i`), end at 30 steps, on an early termination, or when
-the block is within the task's 2.5 cm threshold. Prints and writes (JSON) per-demo outcomes
-and the reached fraction.
+the block is within the task's 2.5 cm threshold. With `--checkpoint RUN` a trained run's
+low-level policy (greedy) pushes instead, given the same target as its one sub-goal for the
+whole episode: whether it has learned the way round, whatever its meta policy picks. Prints
+and writes (JSON) per-demo outcomes and the reached fraction.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
+from silo.agent import SiloAgent
+from silo.checkpoint import load_weights, read_config
 from silo.demos.format import load_demos
 from silo.envs import make_task
 from silo.envs.real_twin import OBSTACLE_HALF_SIZE, obstacle_center
 from silo.envs.scene import BLOCK_HALF_SIZE
 from silo.evaluate import EVAL_SEED_BASE
+from silo.evaluate_cli import _resolve
+from silo.subgoals import demo_subgoals
 from silo.testing.twin_pusher import TwinPusher
+
+Controller = Callable[[np.ndarray], np.ndarray]
 
 
 def first_behind(positions: np.ndarray) -> int:
@@ -41,16 +52,36 @@ def first_behind(positions: np.ndarray) -> int:
     return int(past[0])
 
 
-def run(demos_path: str, target_kind: str, num: int | None) -> dict[str, Any]:
+def _learned(checkpoint: str | None, env: Any) -> Callable[[np.ndarray, np.ndarray], Controller] | None:
+    """A factory (block start xy, sub-goal xyz) -> the checkpoint's greedy low-level, or None."""
+    if checkpoint is None:
+        return None
+    path = _resolve(Path(checkpoint))
+    cfg = read_config(path)
+    if cfg.task != "obstacle-push-real" or cfg.embedding != "state":
+        raise SystemExit(
+            f"{checkpoint}: task {cfg.task!r}, embedding {cfg.embedding!r}; expected obstacle-push-real, state"
+        )
+    torch.set_num_threads(1)
+    agent = SiloAgent.for_env(cfg, env)
+    load_weights(agent, path)
+    return lambda _start, goal: lambda obs: agent.low.act(obs, goal, deterministic=True)
+
+
+def run(demos_path: str, target_kind: str, num: int | None, checkpoint: str | None = None) -> dict[str, Any]:
     demos = load_demos(demos_path)[:num]
     env = make_task("obstacle-push-real")
+    learned = _learned(checkpoint, env)
     threshold = float(env.subgoal_threshold_m)
     rows = []
     for i, demo in enumerate(demos):
         idx = len(demo) - 1 if target_kind == "final" else first_behind(demo.positions)
         target = demo.positions[idx, :2].astype(float)
         obs, info = env.reset(seed=EVAL_SEED_BASE + i)
-        pusher = TwinPusher(obs[:2], target)
+        if learned is None:
+            pusher: Controller = TwinPusher(obs[:2], target)
+        else:
+            pusher = learned(obs[:2], demo_subgoals("obstacle-push-real", demo.frames)[idx])
         reached, terminated, steps = False, False, 0
         while steps < env.max_episode_steps:
             obs, _, terminated, truncated, info = env.step(pusher(obs))
@@ -75,7 +106,7 @@ def run(demos_path: str, target_kind: str, num: int | None) -> dict[str, Any]:
     return {
         "demos": demos_path,
         "target": target_kind,
-        "controller": "silo.testing.twin_pusher.TwinPusher",
+        "controller": "silo.testing.twin_pusher.TwinPusher" if checkpoint is None else f"low-level of {checkpoint}",
         "threshold_m": threshold,
         "max_episode_steps": int(env.max_episode_steps),
         "num": len(rows),
@@ -90,10 +121,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("demos")
     parser.add_argument("--target", choices=("final", "first-behind"), default="final")
+    parser.add_argument("--checkpoint", default=None, help="a twin run: its low-level policy pushes instead")
     parser.add_argument("--num", type=int, default=None)
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
-    summary = run(args.demos, args.target, args.num)
+    summary = run(args.demos, args.target, args.num, args.checkpoint)
     print(json.dumps({k: v for k, v in summary.items() if k != "episodes"}, indent=1))
     if args.out is not None:
         tmp = args.out.with_suffix(args.out.suffix + ".tmp")
