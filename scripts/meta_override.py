@@ -25,6 +25,7 @@ from silo.agent import SiloAgent
 from silo.checkpoint import load_weights, read_config
 from silo.demos.format import load_demos
 from silo.embeddings import wrap_env
+from silo.embeddings.dataset import atomic_write
 from silo.envs import make_task
 from silo.envs.geometry import obstacle_frame_class
 from silo.evaluate import EVAL_SEED_BASE
@@ -102,9 +103,7 @@ def main() -> None:
     }
     print(json.dumps(out, indent=1))
     if a.out is not None:
-        tmp = a.out.with_suffix(a.out.suffix + ".tmp")
-        tmp.write_text(json.dumps(out, indent=1) + "\n")
-        tmp.replace(a.out)
+        atomic_write(a.out, lambda f: f.write((json.dumps(out, indent=1) + "\n").encode()))
 
 
 if __name__ == "__main__":

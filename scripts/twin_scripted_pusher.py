@@ -32,6 +32,7 @@ import torch
 from silo.agent import SiloAgent
 from silo.checkpoint import load_weights, read_config
 from silo.demos.format import load_demos
+from silo.embeddings.dataset import atomic_write
 from silo.envs import make_task
 from silo.envs.real_twin import OBSTACLE_HALF_SIZE, obstacle_center
 from silo.envs.scene import BLOCK_HALF_SIZE
@@ -128,9 +129,7 @@ def main() -> None:
     summary = run(args.demos, args.target, args.num, args.checkpoint)
     print(json.dumps({k: v for k, v in summary.items() if k != "episodes"}, indent=1))
     if args.out is not None:
-        tmp = args.out.with_suffix(args.out.suffix + ".tmp")
-        tmp.write_text(json.dumps(summary, indent=1) + "\n")
-        tmp.replace(args.out)
+        atomic_write(args.out, lambda f: f.write((json.dumps(summary, indent=1) + "\n").encode()))
 
 
 if __name__ == "__main__":
