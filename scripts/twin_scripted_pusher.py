@@ -21,6 +21,7 @@ and writes (JSON) per-demo outcomes and the reached fraction.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 from collections.abc import Callable
 from pathlib import Path
@@ -53,8 +54,8 @@ def first_behind(positions: np.ndarray) -> int:
     return int(past[0])
 
 
-def _learned(checkpoint: str | None, env: Any) -> Callable[[np.ndarray, np.ndarray], Controller] | None:
-    """A factory (block start xy, sub-goal xyz) -> the checkpoint's greedy low-level, or None."""
+def _learned_low(checkpoint: str | None, env: Any) -> Any:
+    """The checkpoint's low-level policy (a twin run on the state embedding), or None."""
     if checkpoint is None:
         return None
     path = _resolve(Path(checkpoint))
@@ -66,23 +67,24 @@ def _learned(checkpoint: str | None, env: Any) -> Callable[[np.ndarray, np.ndarr
     torch.set_num_threads(1)
     agent = SiloAgent.for_env(cfg, env)
     load_weights(agent, path)
-    return lambda _start, goal: lambda obs: agent.low.act(obs, goal, deterministic=True)
+    return agent.low
 
 
 def run(demos_path: str, target_kind: str, num: int | None, checkpoint: str | None = None) -> dict[str, Any]:
     demos = load_demos(demos_path)[:num]
     env = make_task("obstacle-push-real")
-    learned = _learned(checkpoint, env)
+    low = _learned_low(checkpoint, env)
     threshold = float(env.subgoal_threshold_m)
     rows = []
     for i, demo in enumerate(demos):
         idx = len(demo) - 1 if target_kind == "final" else first_behind(demo.positions)
         target = demo.positions[idx, :2].astype(float)
         obs, info = env.reset(seed=EVAL_SEED_BASE + i)
-        if learned is None:
+        if low is None:
             pusher: Controller = TwinPusher(obs[:2], target)
         else:
-            pusher = learned(obs[:2], demo_subgoals("obstacle-push-real", demo.frames)[idx])
+            goal = demo_subgoals("obstacle-push-real", demo.frames)[idx]
+            pusher = functools.partial(low.act, goal=goal, deterministic=True)
         reached, terminated, steps = False, False, 0
         while steps < env.max_episode_steps:
             obs, _, terminated, truncated, info = env.step(pusher(obs))
