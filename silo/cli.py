@@ -70,7 +70,14 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from silo.evaluate_cli import run_eval
 
     embedding = (args.embedding, args.embedding_weights or "") if args.embedding else None
-    result = run_eval(Path(args.checkpoint), args.demos, args.num, keep_paths=args.paths, embedding=embedding)
+    result = run_eval(
+        Path(args.checkpoint),
+        args.demos,
+        args.num,
+        keep_paths=args.paths,
+        embedding=embedding,
+        meta_window=args.meta_window,
+    )
     if args.json:
         print(json.dumps(result, indent=2))
     else:
@@ -121,6 +128,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--embedding", default=None, help="override the run's sub-goal embedding (state, position-predictor)"
     )
     eval_p.add_argument("--embedding-weights", default=None, help="position predictor folder for --embedding")
+    eval_p.add_argument(
+        "--meta-window", type=int, default=None, help="pick among this many next frames (default: the run's)"
+    )
     eval_p.set_defaults(func=cmd_eval)
     return parser
 

@@ -30,11 +30,16 @@ def run_eval(
     num: int | None,
     keep_paths: bool = False,
     embedding: tuple[str, str] | None = None,
+    meta_window: int | None = None,
 ) -> dict[str, Any]:
     """Greedy held-out evaluation of a checkpoint; `embedding` = (name, weights) overrides the
-    run's sub-goal embedding (e.g. a state-trained policy checked with predicted positions)."""
+    run's sub-goal embedding (e.g. a state-trained policy checked with predicted positions);
+    `meta_window` (frames, 1-50) overrides the window the meta picks from (Eq. 1): Q(o_t, o_g)
+    does not depend on it, so a policy trained with one window can be checked with another."""
     path = _resolve(checkpoint)
     cfg = read_config(path)
+    if meta_window is not None:  # validated by the config: 1..50
+        cfg = dataclasses.replace(cfg, meta_window=meta_window)
     if embedding is not None:
         # checked on another embedding: the run's predictor refresh does not apply to it
         cfg = dataclasses.replace(
@@ -79,5 +84,6 @@ def run_eval(
         demos_frames_sha256=frames_digest(demo_list),
         embedding=cfg.embedding,  # what the sub-goal checks were made on
         embedding_weights=cfg.embedding_weights or None,
+        meta_window=cfg.meta_window,
     )
     return result

@@ -107,6 +107,13 @@ def test_train_resume_and_eval(tmp_path: Path, demo_files: tuple[Path, Path]) ->
     assert result["demos_frames_sha256"] == frames_digest(load_demos(test)[:2])  # the demos evaluated
     assert (result["embedding"], result["embedding_weights"]) == ("state", None)  # what the checks used
     assert "true_position_check" not in result  # only for a learned embedding
+    assert result["meta_window"] == 5  # the run's own (the default)
+
+    r = silo("eval", "--checkpoint", str(out), "--demos", str(test), "--num", "1", "--meta-window", "10", "--json")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert json.loads(r.stdout)["meta_window"] == 10
+    r = silo("eval", "--checkpoint", str(out), "--demos", str(test), "--meta-window", "0", "--json")
+    assert r.returncode == 2 and "meta_window" in r.stderr and "Traceback" not in r.stderr
 
     r = silo("eval", "--checkpoint", str(out), "--demos", str(test), "--num", "2")
     assert r.returncode == 0, r.stderr[-2000:]
