@@ -163,6 +163,47 @@ def dist_vs_local(root: Path, out: Path) -> list[str]:
     return written
 
 
+def distributed_curves(root: Path, out: Path) -> list[str]:
+    """The long distributed learned-meta runs, one line per (seed, meta window): the longest
+    recorded cut of each (a run recorded at 217K, 251K and 400K is one run), its periodic
+    held-out success and coverage against env steps, the paper's figure dashed."""
+    written = []
+    for task in TASKS:
+        longest: dict[tuple[int, int], tuple[str, list[dict]]] = {}
+        for final in sorted(root.glob(f"{task}/learned-*-dist*/final_eval.json")):
+            cfg = json.loads((final.parent / "config.json").read_text())
+            if cfg.get("embedding", "state") != "state":
+                continue
+            with (final.parent / "metrics.csv").open() as f:
+                rows = list(csv.DictReader(f))
+            key = (int(cfg["seed"]), int(cfg["meta_window"]))
+            if key not in longest or float(rows[-1]["env_steps"]) > float(longest[key][1][-1]["env_steps"]):
+                longest[key] = (final.parent.name, rows)
+        if not longest:
+            continue
+        fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
+        paper = PAPER.get((task, "learned"))
+        for (seed, window), (name, rows) in sorted(longest.items()):
+            steps = [float(r["env_steps"]) for r in rows]
+            for ax, key in zip(axes, ("success_rate", "coverage"), strict=True):
+                ax.plot(steps, [float(r[key]) for r in rows], label=f"seed {seed}, window {window} ({name})")
+        for ax, key, i in zip(axes, ("held-out success rate", "held-out coverage"), (0, 1), strict=True):
+            if paper:
+                ax.axhline(paper[i], color="k", ls="--", lw=0.8, label="paper")
+            ax.set_xlabel("environment steps")
+            ax.xaxis.set_major_formatter(STEPS_K)
+            ax.set_ylabel(key)
+            ax.set_ylim(-0.02, 1.02)
+            ax.legend(fontsize=7)
+        fig.suptitle(f"{task}: distributed learned-meta runs (first 20 held-out demos; last point all)")
+        fig.tight_layout()
+        path = out / f"curve-distributed-{task}.png"
+        fig.savefig(path, dpi=120)
+        plt.close(fig)
+        written.append(path.name)
+    return written
+
+
 def trajectories(checkpoint: Path, demos: str, out: Path, num: int = 8) -> str:
     from silo.envs import make_task
     from silo.evaluate_cli import run_eval
@@ -210,6 +251,7 @@ def main() -> None:
     (docs / "img").mkdir(parents=True, exist_ok=True)
     print(table(runs))
     figs = curves(runs, docs / "img") + dist_vs_local(Path(args.runs), docs / "img")
+    figs += distributed_curves(Path(args.runs), docs / "img")
     if args.trajectories and Path("results/obstacle-push/config.json").is_file():
         figs.append(trajectories(Path("results/obstacle-push"), "data/obstacle-push-test.h5", docs / "img"))
     (docs / "results_table.md").write_text(table(runs) + "\n")  # pasted into docs/results.md
