@@ -1,6 +1,6 @@
 """`make demo`: the main job on the embedded local default, end to end, in a few minutes.
 
-1. generate the Baxter demonstrations of both tasks (train and held-out splits) unless present;
+1. generate the demonstrations of the tasks below (train and held-out splits) unless present;
 2. show what they hold (`silo demos inspect`);
 3. evaluate the released policies in `results/<task>/` on held-out demonstrations and print
    their success rate and coverage;
@@ -18,7 +18,7 @@ import sys
 import time
 from pathlib import Path
 
-TASKS = ("obstacle-push", "pick-and-place")
+TASKS = ("obstacle-push", "pick-and-place", "obstacle-push-real")  # furniture: its demos take minutes
 EVAL_NUM = int(os.environ.get("SILO_DEMO_EVAL_NUM", "10"))
 DISTRIBUTED_STEPS = int(os.environ.get("SILO_DEMO_STEPS", "3000"))
 
