@@ -17,6 +17,7 @@ import csv
 import json
 from collections import defaultdict
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -132,6 +133,24 @@ def curves(runs: dict[tuple[str, str], list[dict]], out: Path) -> list[str]:
     return written
 
 
+def _finish_success_coverage(
+    fig: Any, axes: Any, path: Path, fontsize: int, paper: tuple[float, float] | None = None
+) -> None:
+    """Label a (success rate, coverage) pair of axes against env steps, the paper's figures dashed
+    if given, and save the figure to `path`."""
+    for ax, key, ref in zip(axes, ("held-out success rate", "held-out coverage"), paper or (None, None), strict=True):
+        if ref is not None:
+            ax.axhline(ref, color="k", ls="--", lw=0.8, label="paper")
+        ax.set_xlabel("environment steps")
+        ax.xaxis.set_major_formatter(STEPS_K)
+        ax.set_ylabel(key)
+        ax.set_ylim(-0.02, 1.02)
+        ax.legend(fontsize=fontsize)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def dist_vs_local(root: Path, out: Path) -> list[str]:
     """Issue 4 (e): for each distributed run `<meta>-s<seed>-distN`, its held-out success and
     coverage curves against env steps beside the local run `<meta>-s<seed>` of the same config."""
@@ -148,17 +167,9 @@ def dist_vs_local(root: Path, out: Path) -> list[str]:
             steps = [float(r["env_steps"]) for r in rows]
             for ax, key in zip(axes, ("success_rate", "coverage"), strict=True):
                 ax.plot(steps, [float(r[key]) for r in rows], marker="o", label=label)
-        for ax, key in zip(axes, ("held-out success rate", "held-out coverage"), strict=True):
-            ax.set_xlabel("environment steps")
-            ax.xaxis.set_major_formatter(STEPS_K)
-            ax.set_ylabel(key)
-            ax.set_ylim(-0.02, 1.02)
-            ax.legend(fontsize=8)
         fig.suptitle(f"{dist_dir.parent.name}: {local_dir.name}, local vs distributed")
-        fig.tight_layout()
         path = out / f"dist-vs-local-{dist_dir.parent.name}-{dist_dir.name}.png"  # one per distributed run
-        fig.savefig(path, dpi=120)
-        plt.close(fig)
+        _finish_success_coverage(fig, axes, path, fontsize=8)
         written.append(str(path))
     return written
 
@@ -187,19 +198,9 @@ def distributed_curves(root: Path, out: Path) -> list[str]:
             steps = [float(r["env_steps"]) for r in rows]
             for ax, key in zip(axes, ("success_rate", "coverage"), strict=True):
                 ax.plot(steps, [float(r[key]) for r in rows], label=f"seed {seed}, window {window} ({name})")
-        for ax, key, i in zip(axes, ("held-out success rate", "held-out coverage"), (0, 1), strict=True):
-            if paper:
-                ax.axhline(paper[i], color="k", ls="--", lw=0.8, label="paper")
-            ax.set_xlabel("environment steps")
-            ax.xaxis.set_major_formatter(STEPS_K)
-            ax.set_ylabel(key)
-            ax.set_ylim(-0.02, 1.02)
-            ax.legend(fontsize=7)
         fig.suptitle(f"{task}: distributed learned-meta runs (first 20 held-out demos; last point all)")
-        fig.tight_layout()
         path = out / f"curve-distributed-{task}.png"
-        fig.savefig(path, dpi=120)
-        plt.close(fig)
+        _finish_success_coverage(fig, axes, path, fontsize=7, paper=paper)
         written.append(path.name)
     return written
 
