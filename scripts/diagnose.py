@@ -1,6 +1,6 @@
 """Why does a policy fail? Classify the failing sub-goal of each held-out episode.
 
-    python scripts/diagnose.py results/obstacle-push data/obstacle-push-test.h5 [--num 100]
+    python scripts/diagnose.py results/obstacle-push data/obstacle-push-test.h5 [--num 100] [--meta-window W]
 
 For each episode whose final frame is not reached: where the failed sub-goal lies (before the
 obstacle, beside/behind it, after it), how far the block was from it at the end (xy and z),
@@ -28,9 +28,10 @@ def main() -> None:
     p.add_argument("checkpoint")
     p.add_argument("demos")
     p.add_argument("--num", type=int, default=100)
+    p.add_argument("--meta-window", type=int, default=None, help="pick from another window than the run's")
     p.add_argument("--out", default=None)
     a = p.parse_args()
-    res = run_eval(Path(a.checkpoint), a.demos, a.num, keep_paths=True)
+    res = run_eval(Path(a.checkpoint), a.demos, a.num, keep_paths=True, meta_window=a.meta_window)
     demos = [d.positions for d in load_demos(a.demos)[: a.num]]  # object xyz: push / pick only
     rows = []
     before: list[dict[str, object]] = []
@@ -70,6 +71,7 @@ def main() -> None:
         )
     summary: dict[str, object] = {
         "episodes": len(demos),
+        "meta_window": res["meta_window"],
         "failures": len(rows),
         "success_rate": res["success_rate"],
         "coverage": res["coverage"],

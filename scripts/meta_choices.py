@@ -1,6 +1,6 @@
 """What does the learned meta policy pick at the obstacle, and what do its Q-values say?
 
-    python scripts/meta_choices.py CHECKPOINT DEMOS [--num 100] [--out FILE]
+    python scripts/meta_choices.py CHECKPOINT DEMOS [--num 100] [--meta-window W] [--out FILE]
 
 For Obstacle push (and its real twin): every held-out episode is rolled out with greedy policies
 and the evaluation's seeds; at each meta pick the window's candidate frames are classed by where
@@ -12,12 +12,14 @@ past the obstacle and in line with it: the way round and back behind it) or `cle
 Prints and writes, per class of the chosen frame, how often it was picked and reached; for the
 windows that held both an infeasible and a feasible frame, how often the meta chose an
 infeasible one; and the mean Q(o_t, o_g) of each class in those windows (the meta's estimate of
-the sub-goals still to be reached after picking it).
+the sub-goals still to be reached after picking it). `--meta-window` picks from another window
+than the run's (as `silo eval --meta-window`).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -59,10 +61,13 @@ def main() -> None:
     p.add_argument("checkpoint")
     p.add_argument("demos")
     p.add_argument("--num", type=int, default=100)
+    p.add_argument("--meta-window", type=int, default=None)
     p.add_argument("--out", default=None)
     a = p.parse_args()
     path = _resolve(Path(a.checkpoint))
     cfg = read_config(path)
+    if a.meta_window is not None:
+        cfg = dataclasses.replace(cfg, meta_window=a.meta_window)  # validated by the config
     if cfg.meta != "learned":
         raise SystemExit(f"{path}: meta is {cfg.meta!r}; this analysis needs a learned meta policy")
     torch.set_num_threads(1)
@@ -111,6 +116,7 @@ def main() -> None:
     env.close()
     out = {
         "checkpoint": a.checkpoint,
+        "meta_window": cfg.meta_window,
         "episodes": len(demos),
         "success_rate": successes / max(len(demos), 1),
         "chosen_by_class": {

@@ -1,6 +1,6 @@
 """Which short picks does the low-level miss? Reach rate by where the gripper stands at the pick.
 
-    python scripts/pick_geometry.py CHECKPOINT DEMOS [--num 100] [--out FILE]
+    python scripts/pick_geometry.py CHECKPOINT DEMOS [--num 100] [--meta-window W] [--out FILE]
 
 For Obstacle push (observation: block pose 0:7, gripper xyz 7:10). A pusher reaches a sub-goal
 easily when it already stands behind the block as seen from the sub-goal, and must first walk
@@ -16,6 +16,7 @@ and writes reach rates by cosine bin, overall and for the 2-6 cm picks.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -59,10 +60,13 @@ def main() -> None:
     p.add_argument("checkpoint")
     p.add_argument("demos")
     p.add_argument("--num", type=int, default=100)
+    p.add_argument("--meta-window", type=int, default=None, help="pick from another window than the run's")
     p.add_argument("--out", default=None)
     a = p.parse_args()
     path = _resolve(Path(a.checkpoint))
     cfg = read_config(path)
+    if a.meta_window is not None:
+        cfg = dataclasses.replace(cfg, meta_window=a.meta_window)  # validated by the config
     if cfg.task != "obstacle-push":
         raise SystemExit(f"pick_geometry: {a.checkpoint} is a {cfg.task!r} policy; this reads Obstacle push only")
     torch.set_num_threads(1)
@@ -108,6 +112,7 @@ def main() -> None:
     short = [q for q in picks if 0.02 <= q["dist"] < 0.06]
     out = {
         "checkpoint": a.checkpoint,
+        "meta_window": cfg.meta_window,
         "episodes": len(demos),
         "picks": len(picks),
         "reach_rate": float(np.mean([q["reached"] for q in picks])),
