@@ -19,7 +19,6 @@ than the run's (as `silo eval --meta-window`).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -28,13 +27,13 @@ import numpy as np
 import torch
 
 from silo.agent import SiloAgent
-from silo.checkpoint import load_weights, read_config
+from silo.checkpoint import load_weights
 from silo.demos.format import load_demos
 from silo.embeddings import wrap_env
 from silo.envs import make_task
 from silo.envs.geometry import obstacle_frame_class
 from silo.evaluate import EVAL_SEED_BASE
-from silo.evaluate_cli import _resolve
+from silo.evaluate_cli import checkpoint_config
 from silo.rollout import rollout
 from silo.subgoals import demo_subgoals
 
@@ -64,10 +63,7 @@ def main() -> None:
     p.add_argument("--meta-window", type=int, default=None)
     p.add_argument("--out", default=None)
     a = p.parse_args()
-    path = _resolve(Path(a.checkpoint))
-    cfg = read_config(path)
-    if a.meta_window is not None:
-        cfg = dataclasses.replace(cfg, meta_window=a.meta_window)  # validated by the config
+    path, cfg = checkpoint_config(Path(a.checkpoint), a.meta_window)
     if cfg.meta != "learned":
         raise SystemExit(f"{path}: meta is {cfg.meta!r}; this analysis needs a learned meta policy")
     torch.set_num_threads(1)

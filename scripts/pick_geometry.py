@@ -16,7 +16,6 @@ and writes reach rates by cosine bin, overall and for the 2-6 cm picks.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -26,12 +25,12 @@ import torch
 from time_budget import _Clocked, _Counting  # scripts/ is on sys.path when a script runs
 
 from silo.agent import SiloAgent
-from silo.checkpoint import load_weights, read_config
+from silo.checkpoint import load_weights
 from silo.demos.format import load_demos
 from silo.embeddings import wrap_env
 from silo.envs import make_task
 from silo.evaluate import EVAL_SEED_BASE
-from silo.evaluate_cli import _resolve
+from silo.evaluate_cli import checkpoint_config
 from silo.rollout import rollout
 from silo.subgoals import demo_subgoals
 
@@ -63,10 +62,7 @@ def main() -> None:
     p.add_argument("--meta-window", type=int, default=None, help="pick from another window than the run's")
     p.add_argument("--out", default=None)
     a = p.parse_args()
-    path = _resolve(Path(a.checkpoint))
-    cfg = read_config(path)
-    if a.meta_window is not None:
-        cfg = dataclasses.replace(cfg, meta_window=a.meta_window)  # validated by the config
+    path, cfg = checkpoint_config(Path(a.checkpoint), a.meta_window)
     if cfg.task != "obstacle-push":
         raise SystemExit(f"pick_geometry: {a.checkpoint} is a {cfg.task!r} policy; this reads Obstacle push only")
     torch.set_num_threads(1)

@@ -10,6 +10,7 @@ import torch
 
 from silo.agent import SiloAgent
 from silo.checkpoint import EMBEDDING_DIR, load_weights, read_config
+from silo.config import TrainConfig
 from silo.demos.format import frames_digest, load_demos
 from silo.embeddings import wrap_env
 from silo.envs import make_task
@@ -24,6 +25,17 @@ def _resolve(path: Path) -> Path:
     return path
 
 
+def checkpoint_config(checkpoint: Path, meta_window: int | None = None) -> tuple[Path, TrainConfig]:
+    """The resolved checkpoint folder and its config; `meta_window` (frames, 1-50, validated by the
+    config) replaces the window the meta picks from (Eq. 1): Q(o_t, o_g) does not depend on it, so
+    a policy trained with one window can be checked with another."""
+    path = _resolve(checkpoint)
+    cfg = read_config(path)
+    if meta_window is not None:
+        cfg = dataclasses.replace(cfg, meta_window=meta_window)
+    return path, cfg
+
+
 def run_eval(
     checkpoint: Path,
     demos: str | None,
@@ -34,12 +46,8 @@ def run_eval(
 ) -> dict[str, Any]:
     """Greedy held-out evaluation of a checkpoint; `embedding` = (name, weights) overrides the
     run's sub-goal embedding (e.g. a state-trained policy checked with predicted positions);
-    `meta_window` (frames, 1-50) overrides the window the meta picks from (Eq. 1): Q(o_t, o_g)
-    does not depend on it, so a policy trained with one window can be checked with another."""
-    path = _resolve(checkpoint)
-    cfg = read_config(path)
-    if meta_window is not None:  # validated by the config: 1..50
-        cfg = dataclasses.replace(cfg, meta_window=meta_window)
+    `meta_window` overrides the meta's window (`checkpoint_config`)."""
+    path, cfg = checkpoint_config(checkpoint, meta_window)
     if embedding is not None:
         # checked on another embedding: the run's predictor refresh does not apply to it
         cfg = dataclasses.replace(
