@@ -554,19 +554,24 @@ class Learner:
             return 0
 
     def _summary(self) -> dict[str, Any]:
-        """Throughput of this learner process: from its first new episode to the end of training."""
-        t0 = self._first_episode_t if self._first_episode_t is not None else time.monotonic()
-        wall = max(time.monotonic() - t0, 1e-9)
-        steps = self.agent.env_steps - self._first_episode_steps
-        updates = self.agent.updates - self._first_episode_updates
+        """Throughput of this learner process: from its first new episode to the end of training
+        (rates 0.0 when none came, e.g. a run resumed at its budget for its final evaluation)."""
+        now = time.monotonic()
+        if self._first_episode_t is None:
+            t0, steps, updates = now, 0, 0
+        else:
+            t0 = self._first_episode_t
+            steps = self.agent.env_steps - self._first_episode_steps
+            updates = self.agent.updates - self._first_episode_updates
+        wall = now - t0
         return {
             "env_steps": self.agent.env_steps,
             "episodes": self.agent.episodes,
             "updates": self.agent.updates,
             "setup_s": round(t0 - self.start, 3),
             "train_wall_s": round(wall, 3),
-            "env_steps_per_s": round(steps / wall, 2),
-            "updates_per_s": round(updates / wall, 2),
+            "env_steps_per_s": round(steps / wall, 2) if wall > 0 else 0.0,
+            "updates_per_s": round(updates / wall, 2) if wall > 0 else 0.0,
             "resumed": self.resumed,
             "weights_version": self.publisher.version,
             "redis_errors": self.redis_errors,

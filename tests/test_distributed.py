@@ -765,3 +765,25 @@ def dataclasses_replace(cfg: TrainConfig, **kw: Any) -> TrainConfig:
     import dataclasses
 
     return dataclasses.replace(cfg, **kw)
+
+
+def test_learner_summary_rates_count_this_process_only() -> None:
+    """A learner that got no new episode (a run resumed at its budget for its final evaluation)
+    reports 0.0 rates, not the whole run's steps over no time; one that did counts its own steps."""
+    from types import SimpleNamespace
+
+    from services.learner import Learner
+
+    learner = Learner.__new__(Learner)  # the summary's arithmetic only: no env, Redis or servers
+    learner.agent = SimpleNamespace(env_steps=578_439, episodes=13_877, updates=692_900)
+    learner.start, learner.resumed, learner.redis_errors = time.monotonic(), True, 0
+    learner.publisher = SimpleNamespace(version=7)
+    learner.mirror = SimpleNamespace(counters=lambda: {})
+    learner._first_episode_t, learner._first_episode_steps, learner._first_episode_updates = None, 0, 0
+    idle = learner._summary()
+    assert (idle["env_steps_per_s"], idle["updates_per_s"], idle["train_wall_s"]) == (0.0, 0.0, 0.0)
+    assert idle["env_steps"] == 578_439
+    learner._first_episode_t = time.monotonic() - 10.0
+    learner._first_episode_steps, learner._first_episode_updates = 578_439 - 1_000, 692_900 - 1_200
+    busy = learner._summary()
+    assert 90.0 < busy["env_steps_per_s"] <= 100.0 and 108.0 < busy["updates_per_s"] <= 120.0
