@@ -67,6 +67,7 @@ import redis
 import torch
 
 from silo.agent import SiloAgent
+from silo.checkpoint import init_from_weights
 from silo.config import TrainConfig
 from silo.distributed.control import ControlPlane
 from silo.distributed.learner_checkpoint import load_learner_checkpoint, save_learner_checkpoint
@@ -194,6 +195,8 @@ class Learner:
         state: dict[str, Any] | None = None
         if (self.ckpt / "state.json").is_file():
             state = load_learner_checkpoint(self.agent, self.ckpt)
+        elif cfg.init_weights:
+            init_from_weights(self.agent, cfg.init_weights)
         self.resumed = state is not None
 
         spi = cfg.updates_per_episode

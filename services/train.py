@@ -394,7 +394,7 @@ def run_distributed(
     ensure_generated_code()
     from services.actor import remote_worker_class
     from services.evaluator import remote_evaluator_class
-    from silo.checkpoint import read_config, read_state
+    from silo.checkpoint import init_weights_file, read_config, read_state
 
     opts = opts or DistributedOptions()
     start_env_steps = 0  # where this driver's run starts counting env steps (a resume: the checkpoint's)
@@ -414,6 +414,8 @@ def run_distributed(
         start_env_steps = int(read_state(ckpt)["env_steps"])
     elif ckpt.exists():
         raise FileExistsError(f"{out} already holds a run; pass --resume to continue it or pick another --out")
+    elif cfg.init_weights:  # the learner (another process, cwd) reads it: check it here, absolute
+        cfg = dataclasses.replace(cfg, init_weights=str(init_weights_file(cfg.init_weights).resolve()))
     out.mkdir(parents=True, exist_ok=True)
     # demo paths are read by other processes (other cwd, other nodes): make them absolute
     cfg = dataclasses.replace(

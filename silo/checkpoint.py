@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from safetensors import safe_open
 from safetensors.torch import load_file, save_file
 
 from silo.agent import SiloAgent
@@ -129,6 +130,50 @@ def load_weights(agent: SiloAgent, path: Path) -> None:
         agent.load_weights(weights, strict=full)
     except RuntimeError as exc:
         raise CheckpointError(path / WEIGHTS, f"weights do not fit the config: {exc}") from exc
+
+
+def init_weights_file(source: str | Path) -> Path:
+    """The weights file `TrainConfig.init_weights` names, checked to hold full training weights.
+
+    `source` is a `.safetensors` file or a folder holding `weights.safetensors` (a run's
+    `checkpoint/`, a recorded run). Raises CheckpointError for a missing or unreadable file and for
+    inference-only weights (a release folder: actor and meta Q only), which cannot start training.
+    """
+    path = Path(source)
+    file = path / WEIGHTS if path.is_dir() else path
+    if not file.is_file():
+        raise CheckpointError(file, "no weights file to start from (config field 'init_weights')")
+    try:
+        with safe_open(str(file), framework="pt") as f:
+            keys = set(f.keys())
+    except Exception as exc:  # safetensors raises several types for a bad file
+        raise CheckpointError(file, f"unreadable weights: {exc}") from exc
+    parts = ("low.critic.", "low.critic_target.", "low.log_alpha", "meta.q_target.")
+    missing = [p for p in parts if not any(k.startswith(p) for k in keys)]
+    if missing:
+        raise CheckpointError(
+            file,
+            f"not full training weights (no {', '.join(missing)}): a release holds only the actor and meta Q; "
+            "start from a run's checkpoint/ instead (config field 'init_weights')",
+        )
+    return file
+
+
+def init_from_weights(agent: SiloAgent, source: str | Path) -> Path:
+    """Load every parameter and buffer of another run's full weights into a freshly built `agent`.
+
+    Only the networks (and their normalisers) change; optimisers, replays, counters and RNGs stay
+    as built, so the run's env steps, warm-up and epsilon schedule start from zero. Returns the
+    file read. Raises CheckpointError as `init_weights_file` does, and for weights of other network
+    or observation sizes.
+    """
+    file = init_weights_file(source)
+    try:
+        agent.load_weights(load_file(str(file)), strict=True)
+    except RuntimeError as exc:
+        problem = f"weights do not fit this run's networks (config field 'init_weights'): {exc}"
+        raise CheckpointError(file, problem) from exc
+    return file
 
 
 def load_checkpoint(agent: SiloAgent, path: Path) -> dict[str, Any]:

@@ -90,6 +90,11 @@ class TrainConfig:
     rendered frames, paper App. B.4; see `silo embeddings`)."""
     embedding_weights: str = ""
     """Folder written by `silo embeddings train`; required when embedding is position-predictor."""
+    init_weights: str = ""
+    """A full weights file (`weights.safetensors`, or a folder holding one: a run's `checkpoint/`)
+    whose networks start this run: actor, critics, targets, entropy temperature, meta Q-networks and
+    normalisers. Optimisers, replays, counters and the epsilon schedule start fresh: a new run
+    warm-started, not a resume. "" = networks initialised from the seed."""
     embedding_refresh_every: int = 0
     """Environment steps between refreshes of the position predictor on the run's own rendered
     frames and true positions (`silo.embeddings.refresh`); 0 = a fixed predictor (the paper's)."""

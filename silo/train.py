@@ -31,7 +31,7 @@ import torch
 from tqdm import tqdm
 
 from silo.agent import SiloAgent
-from silo.checkpoint import EMBEDDING_DIR, load_checkpoint, save_checkpoint
+from silo.checkpoint import EMBEDDING_DIR, init_from_weights, load_checkpoint, save_checkpoint
 from silo.config import TrainConfig
 from silo.embeddings import wrap_env
 from silo.envs import make_task
@@ -162,6 +162,8 @@ def train(
         load_checkpoint(agent, ckpt)
     elif ckpt.exists():
         raise FileExistsError(f"{out} already holds a run; pass --resume to continue it or pick another --out")
+    elif cfg.init_weights:
+        init_from_weights(agent, cfg.init_weights)
     (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
     refresher = _refresher(cfg, env)
     if resume and refresher is not None:

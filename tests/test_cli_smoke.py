@@ -152,3 +152,21 @@ def test_bad_inputs_give_clear_errors(tmp_path: Path, demo_files: tuple[Path, Pa
     assert r.returncode == 2 and str(bad) in r.stderr and "Traceback" not in r.stderr
     r = silo("eval", "--checkpoint", str(tmp_path), "--json")
     assert r.returncode == 2 and "not a silo checkpoint" in r.stderr
+    # a release has no critics: it cannot warm-start training, locally or distributed
+    release = Path(__file__).resolve().parents[1] / "results" / "obstacle-push"
+    for extra in ([], ["--distributed"]):
+        out = tmp_path / f"warm{len(extra)}"
+        r = silo(
+            "train",
+            *extra,
+            "--init-weights",
+            str(release),
+            "--train-demos",
+            str(train),
+            "--eval-demos",
+            str(test),
+            "--out",
+            str(out),
+        )
+        assert r.returncode == 2 and "not full training weights" in r.stderr and "Traceback" not in r.stderr
+        assert str(release) in r.stderr and not (out / "checkpoint").exists()

@@ -32,6 +32,7 @@ import numpy as np
 import pytest
 import torch
 from prometheus_client.parser import text_string_to_metric_families
+from safetensors.torch import load_file, save_file
 
 from silo.agent import SiloAgent
 from silo.config import TrainConfig
@@ -39,6 +40,7 @@ from silo.distributed.control import ControlPlane
 from silo.distributed.redis_server import RedisProcess, redis_server_binary, start_local_redis
 from silo.distributed.replay_redis import RedisReplayWriter, connect, stored_seqs
 from silo.distributed.runtime import (
+    build_env,
     control_tensors,
     episode_outcome,
     free_port,
@@ -401,8 +403,16 @@ def test_killed_actor_is_restarted_by_ray_and_continues_its_seq(
 @pytest.mark.timeout(420)
 def test_end_to_end_obstacle_push_with_metrics(redis_proc: RedisProcess, redis_server: str, tmp_path: Path) -> None:
     """`python -m services.train` on the real task: final_eval.json, metrics.csv, TensorBoard, every
-    metrics endpoint parsed while it runs, and every actor's episodes stored exactly once."""
+    metrics endpoint parsed while it runs, and every actor's episodes stored exactly once. It is
+    warm-started (`--init-weights`) from full weights whose normalisers have seen 1000 inputs: the
+    learner's last checkpoint must count on from them."""
     train, test = push_demo_files(tmp_path)
+    source = SiloAgent.for_env(TrainConfig(), build_env("obstacle-push")).weights()
+    for k in source:
+        leaf = k.rsplit(".", 1)[-1]
+        if leaf in ("count", "total_sq", "std"):
+            source[k] = torch.full_like(source[k], 1000.0 if leaf != "std" else 1.0)
+    save_file(source, str(tmp_path / "init.safetensors"))
     cfg = TrainConfig(
         task="obstacle-push",
         steps=400,
@@ -415,6 +425,7 @@ def test_end_to_end_obstacle_push_with_metrics(redis_proc: RedisProcess, redis_s
         checkpoint_every=100,
         train_demos=str(train),
         eval_demos=str(test),
+        init_weights=str(tmp_path / "init.safetensors"),
     )
     out = tmp_path / "run"
     args = [*cfg_flags(cfg), "--out", str(out), "--actors", "2", "--metrics-port", "0", "--grpc-port", "0"]
@@ -465,6 +476,9 @@ def test_end_to_end_obstacle_push_with_metrics(redis_proc: RedisProcess, redis_s
     assert_exactly_once(stored_seqs(ctl.r), counts)
     assert ctl.stop_requested() is not None
     ctl.r.close()
+    final_weights = load_file(str(out / "checkpoint" / "weights.safetensors"))
+    count = float(final_weights["low.actor.inputs.obs_norm.count"])
+    assert count == 1000.0 + 2 * run["learner_env_steps"]  # observations twice: own goals + HER
 
 
 @pytest.mark.slow
