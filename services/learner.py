@@ -30,7 +30,9 @@ the checkpoint, so only the replays are refilled), and mirroring continues from 
 crash loses: the gradient steps since the checkpoint (redone on the same data); no episode.
 Each resume appends a line to `<out>/resume.jsonl` (replay sizes at checkpoint vs rebuilt).
 
-Outputs in `<out>`: `metrics.csv` (one row per evaluation: the evaluator's, then the final one),
+Outputs in `<out>`: `metrics.csv` (one row per evaluation: the evaluator's, then the final one;
+`wall_s` and `steps_per_s` are this learner process's, and blank for an evaluation of weights
+from before it resumed),
 `tb/` (TensorBoard), `checkpoint/`, `final_eval.json`, `learner_summary.json` (throughput of the
 last learner process: env steps/s and updates/s from its first new episode to the end of
 training), `learner.pid`, `resume.jsonl`.
@@ -407,14 +409,17 @@ class Learner:
         episodes: int | None = None,
         updates: int | None = None,
     ) -> None:
+        # An evaluation of weights from before this process started (a resumed run: the previous
+        # learner's last weights, evaluated after it stopped) gets no wall time or rate: this
+        # process's clock says nothing about when those steps were made.
+        earlier = source == "evaluator" and self.resumed and env_steps <= self._start_steps
+        elapsed = time.monotonic() - self.start
         row: dict[str, Any] = {
             "env_steps": env_steps,
             "episodes": self.agent.episodes if episodes is None else episodes,
             "updates": self.agent.updates if updates is None else updates,
-            "wall_s": round(time.monotonic() - self.start, 1),
-            "steps_per_s": round(
-                (self.agent.env_steps - self._start_steps) / max(time.monotonic() - self.start, 1e-9), 1
-            ),
+            "wall_s": "" if earlier else round(elapsed, 1),
+            "steps_per_s": "" if earlier else round((self.agent.env_steps - self._start_steps) / max(elapsed, 1e-9), 1),
             "success_rate": result["success_rate"],
             "coverage": result["coverage"],
             "subgoal_reach_rate": result["subgoal_reach_rate"],

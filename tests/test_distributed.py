@@ -801,3 +801,30 @@ def test_learner_summary_rates_count_this_process_only() -> None:
     learner._first_episode_steps, learner._first_episode_updates = 578_439 - 1_000, 692_900 - 1_200
     busy = learner._summary()
     assert 90.0 < busy["env_steps_per_s"] <= 100.0 and 108.0 < busy["updates_per_s"] <= 120.0
+
+
+def test_metrics_rows_of_earlier_weights_get_no_wall_time(tmp_path: Path) -> None:
+    """After a resume, an evaluation of the previous learner's last weights (finished after it
+    stopped) keeps its figures but gets blank `wall_s` / `steps_per_s`: the new process's clock and
+    rate say nothing about those steps. Evaluations of this process's weights get both."""
+    import csv
+    from types import SimpleNamespace
+
+    from services.learner import Learner
+
+    learner = Learner.__new__(Learner)  # the row's bookkeeping only: no env, Redis or servers
+    learner.agent = SimpleNamespace(env_steps=401_000, episodes=9_000, updates=9_900)
+    learner.start, learner.resumed, learner._start_steps = time.monotonic() - 10.0, True, 400_036
+    learner.csv_path, learner.tb, learner.stats = tmp_path / "metrics.csv", None, {}
+    learner.prom = SimpleNamespace(scalars=lambda *a: None)
+    learner.recent = []
+    result = {"success_rate": 0.5, "coverage": 0.4, "subgoal_reach_rate": 0.9, "mean_skip": 1.5}
+    learner._row(result, "evaluator", 9199, 400_036)  # the previous process's weights
+    learner._row(result, "evaluator", 9300, 410_000)  # this process's
+    learner.resumed = False  # a fresh run: every row is its own
+    learner._start_steps = 0
+    learner._row(result, "evaluator", 1, 10_000)
+    rows = list(csv.DictReader(learner.csv_path.open()))
+    assert (rows[0]["wall_s"], rows[0]["steps_per_s"]) == ("", "")
+    assert all(float(r["wall_s"]) >= 10.0 and float(r["steps_per_s"]) > 0 for r in rows[1:])
+    assert [r["success_rate"] for r in rows] == ["0.5"] * 3 and rows[0]["weights_version"] == "9199"
