@@ -8,12 +8,14 @@ the source run and its final held-out figures.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 from pathlib import Path
 
 from silo.agent import SiloAgent
 from silo.checkpoint import load_weights, read_config, save_release
+from silo.config import TrainConfig
 from silo.envs import make_task
 
 
@@ -23,6 +25,18 @@ def distributed_flags(run: Path) -> str:
     if not run_json.is_file():
         return ""
     return f" --distributed --actors {len(json.loads(run_json.read_text())['actors'])}"
+
+
+def other_flags(cfg: TrainConfig) -> str:
+    """The `silo train` flags of every other config field that differs from the default (the demo
+    files excepted: `silo train` defaults them to the task's `data/` files)."""
+    default = TrainConfig(task=cfg.task)
+    skip = {"task", "meta", "seed", "steps", "train_demos", "eval_demos"}
+    return "".join(
+        f" --{f.name.replace('_', '-')} {getattr(cfg, f.name)}"
+        for f in dataclasses.fields(cfg)
+        if f.name not in skip and getattr(cfg, f.name) != getattr(default, f.name)
+    )
 
 
 def main() -> None:
@@ -38,7 +52,7 @@ def main() -> None:
         "env_steps": json.loads((run / "checkpoint" / "state.json").read_text())["env_steps"],
         "held_out": {k: final[k] for k in ("num_demos", "success_rate", "coverage", "subgoal_reach_rate")},
         "recreate": f"silo train{distributed_flags(run)} --task {cfg.task} --meta {cfg.meta} --seed {cfg.seed} "
-        f"--steps {cfg.steps} --out {run}",
+        f"--steps {cfg.steps}{other_flags(cfg)} --out {run}",
         "evaluate": f"silo eval --checkpoint {dest} --demos data/{cfg.task}-test.h5 --json",
     }
     resumes = run / "resume.jsonl"
