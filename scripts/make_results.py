@@ -187,14 +187,19 @@ def distributed_curves(root: Path, out: Path) -> list[str]:
                 continue
             with (final.parent / "metrics.csv").open() as f:
                 rows = list(csv.DictReader(f))
-            key = (int(cfg["seed"]), int(cfg["meta_window"]))
+            key = (int(cfg["seed"]), int(cfg["meta_window"]), 0)
+            if cfg.get("init_weights"):  # a warm start: its own line, placed after the run it started from
+                source = root / task / Path(cfg["init_weights"]).parent.name
+                offset = float(json.loads((source / "config.json").read_text())["steps"])
+                rows = [{**r, "env_steps": str(float(r["env_steps"]) + offset)} for r in rows]
+                key = (key[0], key[1], 1)
             if key not in longest or float(rows[-1]["env_steps"]) > float(longest[key][1][-1]["env_steps"]):
                 longest[key] = (final.parent.name, rows)
         if not longest:
             continue
         fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
         paper = PAPER.get((task, "learned"))
-        for (seed, window), (name, rows) in sorted(longest.items()):
+        for (seed, window, _warm), (name, rows) in sorted(longest.items()):
             steps = [float(r["env_steps"]) for r in rows]
             for ax, key in zip(axes, ("success_rate", "coverage"), strict=True):
                 ax.plot(steps, [float(r[key]) for r in rows], label=f"seed {seed}, window {window} ({name})")
