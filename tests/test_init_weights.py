@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from safetensors.torch import load_file
+from safetensors.torch import load_file, save_file
 
 from silo.agent import SiloAgent
 from silo.checkpoint import CheckpointError, init_from_weights, save_release
@@ -72,8 +72,6 @@ def test_init_from_a_weights_file_path(tmp_path: Path) -> None:
     with torch.no_grad():
         for p in src.low.critic.parameters():
             p.add_(1.0)
-    from safetensors.torch import save_file
-
     save_file(src.weights(), str(tmp_path / "w.safetensors"))
     dst = _agent(_cfg(seed=9))
     assert init_from_weights(dst, tmp_path / "w.safetensors") == tmp_path / "w.safetensors"
