@@ -68,7 +68,10 @@ class SiloAgent:
 
     # -- acting ------------------------------------------------------------------------
     def epsilon(self) -> float:
-        return max(self.cfg.epsilon_min, (1.0 - self.cfg.epsilon_decay) ** self.episodes)
+        """The meta policy's training epsilon after `self.episodes` episodes:
+        max(epsilon_min, epsilon_start * (1 - epsilon_decay)^episodes)."""
+        decayed = self.cfg.epsilon_start * (1.0 - self.cfg.epsilon_decay) ** self.episodes
+        return max(self.cfg.epsilon_min, decayed)
 
     def exploring(self) -> bool:
         """Whether low-level actions are still uniformly random (the first few episodes)."""

@@ -45,8 +45,12 @@ class TrainConfig:
     """w: the meta policy picks among the next w demonstration frames."""
     meta_gamma: float = 0.99
     """Meta reward decay gamma_m of Eq. 1 (also the meta DQN discount)."""
+    epsilon_start: float = 1.0
+    """The meta policy's epsilon at the run's first episode (the paper's 1; lower it for a run
+    warm-started with `init_weights` whose meta Q-network already knows the task)."""
     epsilon_decay: float = 0.005
-    """Per-episode decay of the meta policy's epsilon: eps = max(eps_min, (1 - decay)^episodes)."""
+    """Per-episode decay of the meta policy's epsilon:
+    eps = max(eps_min, eps_start * (1 - decay)^episodes)."""
     epsilon_min: float = 0.05
     """Floor of the meta policy's epsilon while training."""
     threshold_m: float = 0.0
@@ -116,6 +120,7 @@ class TrainConfig:
             (self.steps > 0, "steps must be > 0"),
             (1 <= self.meta_window <= 50, "meta_window must be in [1, 50]"),
             (0.0 < self.meta_gamma <= 1.0, "meta_gamma must be in (0, 1]"),
+            (0.0 <= self.epsilon_start <= 1.0, "epsilon_start must be in [0, 1]"),
             (0.0 <= self.epsilon_decay < 1.0, "epsilon_decay must be in [0, 1)"),
             (0.0 <= self.epsilon_min <= 1.0, "epsilon_min must be in [0, 1]"),
             (self.threshold_m > 0.0, "threshold_m must be > 0 (or 0 for the task's own)"),

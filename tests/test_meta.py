@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 import torch
 
+from silo.agent import SiloAgent
 from silo.agents.meta import LearnedMeta, RandomSkipMeta, SequentialMeta, eq1_scores, window
+from silo.config import TrainConfig
 from silo.rollout import rollout
 from silo.testing.fakes import PointReachEnv
 
@@ -63,6 +65,29 @@ def test_epsilon_greedy_and_greedy_selection() -> None:
     assert all(meta.select(np.zeros(6, np.float32), cands, mask, True, rng) == greedy for _ in range(20))
     meta.epsilon = 1.0
     assert len({meta.select(np.zeros(6, np.float32), cands, mask, False, rng) for _ in range(200)}) == 5
+
+
+@pytest.mark.parametrize(
+    ("start", "episodes", "expected"),
+    [
+        (1.0, 0, 1.0),  # the paper's schedule starts fully random
+        (1.0, 100, 0.995**100),  # (1 - 0.005)^episodes
+        (1.0, 2000, 0.05),  # floored at epsilon_min
+        (0.3, 0, 0.3),  # a warm start's lower first epsilon
+        (0.3, 100, 0.3 * 0.995**100),  # decays at the same rate from there
+        (0.02, 0, 0.05),  # never below the floor
+    ],
+)
+def test_epsilon_schedule(start: float, episodes: int, expected: float) -> None:
+    agent = SiloAgent.for_env(TrainConfig(meta="learned", epsilon_start=start), PointReachEnv())
+    agent.episodes = episodes
+    assert agent.epsilon() == pytest.approx(expected)
+
+
+@pytest.mark.parametrize("start", [-0.1, 1.5])
+def test_epsilon_start_out_of_range_is_refused(start: float) -> None:
+    with pytest.raises(ValueError, match="epsilon_start must be in"):
+        TrainConfig(epsilon_start=start)
 
 
 def test_double_dqn_target() -> None:
