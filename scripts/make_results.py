@@ -189,8 +189,10 @@ def distributed_curves(root: Path, out: Path) -> list[str]:
                 rows = list(csv.DictReader(f))
             key = (int(cfg["seed"]), int(cfg["meta_window"]), 0)
             if cfg.get("init_weights"):  # a warm start: its own line, placed after the run it started from
-                source = root / task / Path(cfg["init_weights"]).parent.name
-                offset = float(json.loads((source / "config.json").read_text())["steps"])
+                weights = Path(cfg["init_weights"])  # a weights file or the folder holding one
+                source = root / task / (weights.parent if weights.suffix == ".safetensors" else weights).name
+                with (source / "metrics.csv").open() as f:  # the env steps it had when it was recorded
+                    offset = float(list(csv.DictReader(f))[-1]["env_steps"])
                 rows = [{**r, "env_steps": str(float(r["env_steps"]) + offset)} for r in rows]
                 key = (key[0], key[1], 1)
             if key not in longest or float(rows[-1]["env_steps"]) > float(longest[key][1][-1]["env_steps"]):
