@@ -178,6 +178,8 @@ def distributed_curves(root: Path, out: Path) -> list[str]:
     """The long distributed learned-meta runs, one line per (seed, meta window): the longest
     recorded cut of each (a run recorded at 217K, 251K and 400K is one run), its periodic
     held-out success and coverage against env steps, the paper's figure dashed."""
+    from silo.release import last_env_steps, weights_source
+
     written = []
     for task in TASKS:
         longest: dict[tuple[int, int], tuple[str, list[dict]]] = {}
@@ -189,10 +191,8 @@ def distributed_curves(root: Path, out: Path) -> list[str]:
                 rows = list(csv.DictReader(f))
             key = (int(cfg["seed"]), int(cfg["meta_window"]), 0)
             if cfg.get("init_weights"):  # a warm start: its own line, placed after the run it started from
-                weights = Path(cfg["init_weights"])  # a weights file or the folder holding one
-                source = root / task / (weights.parent if weights.suffix == ".safetensors" else weights).name
-                with (source / "metrics.csv").open() as f:  # the env steps it had when it was recorded
-                    offset = float(list(csv.DictReader(f))[-1]["env_steps"])
+                # its recorded copy here (init_weights may be another machine's path): the steps it had then
+                offset = float(last_env_steps(root / task / weights_source(cfg["init_weights"])[1].name))
                 rows = [{**r, "env_steps": str(float(r["env_steps"]) + offset)} for r in rows]
                 key = (key[0], key[1], 1)
             if key not in longest or float(rows[-1]["env_steps"]) > float(longest[key][1][-1]["env_steps"]):

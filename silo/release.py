@@ -14,7 +14,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from silo.checkpoint import read_config
+from silo.checkpoint import WEIGHTS, read_config, read_state
 from silo.config import TrainConfig
 
 
@@ -63,10 +63,10 @@ def recreate_command(cfg: TrainConfig, run: Path, base: Path, out: str | None = 
 def last_env_steps(run: Path) -> int:
     """The env steps a run (a run folder or a recorded copy of one) had when it stopped: its
     checkpoint's counter when it has one, else the last row of its metrics.csv. Raises
-    FileNotFoundError when it has neither, ValueError when metrics.csv has no rows."""
-    state = run / "checkpoint" / "state.json"
-    if state.is_file():
-        return int(json.loads(state.read_text())["env_steps"])
+    CheckpointError for a bad state.json, FileNotFoundError when it has neither, ValueError when
+    metrics.csv has no rows."""
+    if (run / "checkpoint" / "state.json").is_file():
+        return int(read_state(run / "checkpoint")["env_steps"])
     with (run / "metrics.csv").open() as f:
         rows = list(csv.DictReader(f))
     if not rows:
@@ -74,12 +74,12 @@ def last_env_steps(run: Path) -> int:
     return int(float(rows[-1]["env_steps"]))
 
 
-def _weights_source(init_weights: str) -> tuple[Path, Path]:
+def weights_source(init_weights: str) -> tuple[Path, Path]:
     """(weights file, the run folder that holds it) for a `TrainConfig.init_weights` value: a
     `.safetensors` file or a folder with `weights.safetensors` (a recorded run, or a run's
-    `checkpoint/`, whose run folder is its parent)."""
+    `checkpoint/`, whose run folder is its parent). Paths only: neither need exist."""
     path = Path(init_weights)
-    file = path if path.suffix == ".safetensors" else path / "weights.safetensors"
+    file = path if path.suffix == ".safetensors" else path / WEIGHTS
     folder = file.parent
     return file, folder.parent if folder.name == "checkpoint" else folder
 
@@ -90,7 +90,7 @@ def warm_start_info(cfg: TrainConfig, env_steps: int, base: Path) -> dict[str, A
     source's own recreate command when its config.json is there. None for a run from scratch."""
     if not cfg.init_weights:
         return None
-    file, source = _weights_source(cfg.init_weights)
+    file, source = weights_source(cfg.init_weights)
     info: dict[str, Any] = {"weights": relative_to(file, base), "source_run": relative_to(source, base)}
     try:
         its_steps: int | None = last_env_steps(source)
