@@ -8,8 +8,12 @@ real / bare (target >= 0.8). Also measured, to show where the rest goes: the SAC
 batches (sampling + HER cost) and a bare SAC step plus a bare meta double-DQN step on pre-made
 batches (the meta's own cost; the paper updates both networks 50 times per rollout).
 Then the same real update with `learner_threads = 2` (the meta step on a second thread beside the
-SAC step; the same numbers), against the bare SAC step on one thread and on two torch threads
-(the fair baseline for a learner given two cores).
+SAC step; the same numbers), and with `learner_processes = 2` (each call's meta steps in a child
+process beside the SAC steps, `silo.meta_worker`; the same numbers), against the bare SAC step on
+one thread and on two torch threads (the fair baseline for a learner given two cores). The
+process figures are measured both per gradient step (`update(1)`, what the distributed learner
+calls, one round trip per step) and per rollout (`update(50)`, the paper's schedule that
+`silo train` runs).
 Last, the matrix-multiply FLOPs of one SAC step and one meta step (counted by torch's
 `FlopCounterMode`, forward and backward): at these sizes most of both steps is matmul, so
 sac / (sac + meta) is the ratio the real update could reach if it ran its matmuls as fast as the
@@ -39,8 +43,10 @@ from silo.replay import LowBatch, LowEpisode, MetaTransition
 OBS, ACT, T, W = 21, 2, 50, 5
 
 
-def filled_agent(episodes: int = 200, learner_threads: int = 1) -> SiloAgent:
-    cfg = TrainConfig(meta="learned", updates_per_episode=1, learner_threads=learner_threads)
+def filled_agent(episodes: int = 200, learner_threads: int = 1, learner_processes: int = 1) -> SiloAgent:
+    cfg = TrainConfig(
+        meta="learned", updates_per_episode=1, learner_threads=learner_threads, learner_processes=learner_processes
+    )
     agent = SiloAgent(cfg, OBS, ACT, T)
     rng = np.random.default_rng(0)
     for _ in range(episodes):
@@ -103,6 +109,7 @@ def main() -> None:
         agent.learned_meta.update(meta_batch)
 
     threaded = filled_agent(learner_threads=2)
+    two_proc = filled_agent(learner_processes=2)
 
     def bare_two_torch_threads() -> float:
         torch.set_num_threads(2)
@@ -112,9 +119,14 @@ def main() -> None:
             torch.set_num_threads(1)
 
     real_rates, bare_rates, sac_only_rates, both_rates, thr_rates, bare2_rates = [], [], [], [], [], []
+    proc1_rates, proc50_rates = [], []
     rate(lambda: agent.update(1), 20)  # warm up
     rate(lambda: threaded.update(1), 20)
+    rate(lambda: two_proc.update(1), 20)  # also starts the worker
+    phases = max(1, args.updates // 50)
     for _ in range(args.rounds):
+        proc1_rates.append(rate(lambda: two_proc.update(1), args.updates))
+        proc50_rates.append(50 * rate(lambda: two_proc.update(50), phases))
         real_rates.append(rate(lambda: agent.update(1), args.updates))
         bare_rates.append(rate(lambda: agent.low.update(bare_batch), args.updates))
         sac_only_rates.append(rate(lambda: agent.low.update(agent.low_replay.sample(256, 0.8, rng)), args.updates))
@@ -124,6 +136,8 @@ def main() -> None:
     med = statistics.median
     real, bare, sac_sampled, both = (med(x) for x in (real_rates, bare_rates, sac_only_rates, both_rates))
     thr, bare2 = med(thr_rates), med(bare2_rates)
+    proc1, proc50 = med(proc1_rates), med(proc50_rates)
+    two_proc.close()
     sac_flops = matmul_flops(lambda: agent.low.update(bare_batch))
     meta_flops = matmul_flops(lambda: agent.learned_meta.update(meta_batch))
     ceiling = sac_flops / (sac_flops + meta_flops)
@@ -140,6 +154,11 @@ def main() -> None:
         "bare_sac_torch_threads_2_updates_per_s": round(bare2, 1),
         "ratio_real_learner_threads_2_over_bare": round(thr / bare, 3),
         "ratio_real_learner_threads_2_over_bare_torch_threads_2": round(thr / bare2, 3),
+        "real_learner_processes_2_per_step_updates_per_s": round(proc1, 1),
+        "real_learner_processes_2_per_rollout_updates_per_s": round(proc50, 1),
+        "ratio_real_learner_processes_2_per_step_over_bare": round(proc1 / bare, 3),
+        "ratio_real_learner_processes_2_per_rollout_over_bare": round(proc50 / bare, 3),
+        "ratio_real_learner_processes_2_per_rollout_over_bare_torch_threads_2": round(proc50 / bare2, 3),
         "sac_step_mflop": round(sac_flops / 1e6, 1),
         "meta_step_mflop": round(meta_flops / 1e6, 1),
         "matmul_flop_ceiling_ratio": round(ceiling, 3),

@@ -531,12 +531,16 @@ class Learner:
                 elif self.mirror.last_n < self._stored_hint():
                     self.insert_held += 1
             k = min(lim.sample_allowance(), self.opts.update_chunk) if lim is not None else 0
-            for _ in range(k):
+            if k > 0:
+                # One call for the chunk: the same numbers as k calls of update(1), and with
+                # learner_processes = 2 one round trip to the meta worker instead of k.
                 t = time.perf_counter()
-                self.stats = self.agent.update(1)
-                self.prom.observe("learner/update_seconds", time.perf_counter() - t)
+                self.stats = self.agent.update(k)
+                per_step = (time.perf_counter() - t) / k
+                for _ in range(k):
+                    self.prom.observe("learner/update_seconds", per_step)
                 assert lim is not None
-                lim.record_sample(1)
+                lim.record_sample(k)
             self._since_publish += k
             if self._since_publish >= self.publish_every or self.agent.exploring() != self._published_exploring:
                 self._publish()
@@ -618,6 +622,7 @@ class Learner:
             lambda: stop_metrics(self.metrics_port) if self.metrics_port >= 0 else None,
             lambda: self.tb.close() if self.tb is not None else None,
             lambda: self.env.close(),
+            lambda: self.agent.close(),
             lambda: self.redis.close(),
         ):
             try:

@@ -16,6 +16,7 @@ import torch
 from silo.agents.meta import LearnedMeta, MetaPolicy, RandomSkipMeta, SequentialMeta
 from silo.agents.sac import GoalSAC, SACConfig
 from silo.config import TrainConfig
+from silo.meta_worker import MetaWorker
 from silo.replay import EpisodeReplay, LowEpisode, MetaReplay, MetaTransition
 from silo.rollout import RolloutResult
 
@@ -54,6 +55,7 @@ class SiloAgent:
         self.env_steps = 0
         self.updates = 0
         self._meta_thread: ThreadPoolExecutor | None = None
+        self._meta_worker: MetaWorker | None = None
 
     @classmethod
     def for_env(cls, cfg: TrainConfig, env: Any) -> SiloAgent:
@@ -106,13 +108,17 @@ class SiloAgent:
         """`updates_per_episode` gradient steps of each learner; returns the last diagnostics.
 
         With `learner_threads = 2` each step's meta update runs on a second thread while the SAC
-        update runs on this one. The results are the same as with one thread: both batches are
-        drawn here in the same order, the two updates share no tensors, and only the SAC update
-        draws from torch's random generator.
+        update runs on this one. With `learner_processes = 2` all of the call's meta updates run in
+        a child process (`silo.meta_worker`) while this one runs the SAC updates. Either way the
+        results are the same as with one thread: all batches are drawn here in the same order, the
+        two updates share no tensors, and only the SAC update draws from torch's random generator.
         """
-        stats: dict[str, float] = {}
+        n = self.cfg.updates_per_episode if steps is None else steps
         learned = self.cfg.meta == "learned"
-        for _ in range(self.cfg.updates_per_episode if steps is None else steps):
+        if learned and self.cfg.learner_processes > 1 and n > 0:
+            return self._update_beside_worker(n)
+        stats: dict[str, float] = {}
+        for _ in range(n):
             batch = self.low_replay.sample(self.cfg.batch_size, self.cfg.her_p, self.rng)
             if learned and self.cfg.learner_threads > 1:
                 meta_batch = self.meta_replay.sample(self.cfg.batch_size, self.rng)
@@ -127,6 +133,39 @@ class SiloAgent:
                     stats.update(self.learned_meta.update(self.meta_replay.sample(self.cfg.batch_size, self.rng)))
             self.updates += 1
         return stats
+
+    def _update_beside_worker(self, n: int) -> dict[str, float]:
+        """`n` SAC steps here while the meta worker runs `n` meta steps (batches drawn in the
+        one-process order: low, meta, low, meta, ...)."""
+        if self._meta_worker is None:
+            cfg = self.cfg
+            self._meta_worker = MetaWorker(
+                self.learned_meta, self.obs_dim, self.goal_dim, cfg.hidden, cfg.lr, cfg.torch_threads
+            )
+        low_batches, meta_batches = [], []
+        for _ in range(n):
+            low_batches.append(self.low_replay.sample(self.cfg.batch_size, self.cfg.her_p, self.rng))
+            meta_batches.append(self.meta_replay.sample(self.cfg.batch_size, self.rng))
+        self._meta_worker.start_update(meta_batches)
+        stats: dict[str, float] = {}
+        try:
+            for batch in low_batches:
+                stats.update(self.low.update(batch))
+                self.updates += 1
+        finally:
+            meta_stats = self._meta_worker.finish_update()
+        stats.update(meta_stats)
+        return stats
+
+    def close(self) -> None:
+        """Stop the meta worker and thread, if any (the agent can still act; a later update starts
+        them again)."""
+        if self._meta_worker is not None:
+            self._meta_worker.close()
+            self._meta_worker = None
+        if self._meta_thread is not None:
+            self._meta_thread.shutdown()
+            self._meta_thread = None
 
     # -- state -------------------------------------------------------------------------
     def weights(self) -> dict[str, torch.Tensor]:
@@ -146,8 +185,12 @@ class SiloAgent:
         meta = {k[5:]: v for k, v in weights.items() if k.startswith("meta.")}
         self.low.load_state_dict(low, strict=strict)
         self.learned_meta.load_state_dict(meta, strict=strict)
+        if self._meta_worker is not None:
+            self._meta_worker.mark_dirty()
 
     def optimizer_state(self) -> dict[str, Any]:
+        if self._meta_worker is not None:
+            self._meta_worker.pull()  # the worker's Adam state is the current one
         return {
             "actor": self.low.actor_opt.state_dict(),
             "q": self.low.q_opt.state_dict(),
@@ -162,6 +205,8 @@ class SiloAgent:
         self.low.alpha_opt.load_state_dict(state["alpha"])
         self.learned_meta.opt.load_state_dict(state["meta"])
         torch.set_rng_state(state["torch_rng"])
+        if self._meta_worker is not None:
+            self._meta_worker.mark_dirty()
 
     def counters(self) -> dict[str, Any]:
         return {

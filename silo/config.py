@@ -89,6 +89,9 @@ class TrainConfig:
     learner_threads: int = 1
     """Threads of each gradient step: 1 runs the SAC step then the meta double-DQN step; 2 runs the
     meta step on a second thread beside the SAC step (the same numbers, sooner where a core is free)."""
+    learner_processes: int = 1
+    """Processes of the update: 1 runs both learners here; 2 runs the meta double-DQN steps in a
+    child process (`silo.meta_worker`) beside the SAC steps, on a second core (the same numbers)."""
     embedding: str = "state"
     """Sub-goal embedding phi: state (the block's true xyz) or position-predictor (a CNN's xyz from
     rendered frames, paper App. B.4; see `silo embeddings`)."""
@@ -137,6 +140,11 @@ class TrainConfig:
             (self.checkpoint_every > 0, "checkpoint_every must be > 0"),
             (self.torch_threads > 0, "torch_threads must be > 0"),
             (self.learner_threads in (1, 2), "learner_threads must be 1 or 2"),
+            (self.learner_processes in (1, 2), "learner_processes must be 1 or 2"),
+            (
+                self.learner_processes == 1 or self.learner_threads == 1,
+                "learner_processes must be 1 when learner_threads is 2 (one or the other)",
+            ),
             (self.embedding in EMBEDDING_CHOICES, f"embedding must be one of {EMBEDDING_CHOICES}"),
             (
                 self.embedding != "position-predictor" or bool(self.embedding_weights),

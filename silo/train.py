@@ -266,6 +266,7 @@ def train(
         save_checkpoint(agent, ckpt, extra_dirs=extra_dirs)
         (out / "final_eval.json").write_text(json.dumps(final, indent=2))
     finally:
+        agent.close()
         log.close()
         env.close()
     return final

@@ -1,0 +1,289 @@
+"""`learner_processes = 2` (the meta steps in a child process, `silo.meta_worker`): exactly the
+one-process numbers through updates, new episodes, checkpoints and resumes; clear errors for a
+malformed frame or a dead worker."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import io
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from silo.agent import SiloAgent
+from silo.agents.meta import LearnedMeta
+from silo.checkpoint import load_checkpoint, save_checkpoint
+from silo.config import TrainConfig
+from silo.meta_worker import MetaWorkerError, full_state, read_frame, serve, write_frame
+from silo.replay import LowEpisode, MetaTransition
+from silo.testing.fakes import PointReachEnv, point_demos
+from silo.train import train
+
+ROOT = Path(__file__).resolve().parents[1]
+
+OBS, ACT, T, W = 8, 2, 20, 5
+
+
+def add_episodes(agent: SiloAgent, n: int, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        obs = rng.normal(size=(T + 1, OBS)).astype(np.float32)
+        ag = obs[:, :3] * 0.05
+        ep = LowEpisode(
+            obs=obs, achieved=ag, goals=ag[1:] + 0.01, actions=rng.uniform(-1, 1, (T, ACT)).astype(np.float32)
+        )
+        metas = []
+        for j in range(3):
+            c = rng.normal(size=(W, 3)).astype(np.float32)
+            m = np.ones(W, np.float32)
+            metas.append(MetaTransition(obs[j], c, m, int(rng.integers(W)), float(j % 2), obs[j + 1], c, m, j == 2))
+        agent.low_replay.add(ep)
+        for tr in metas:
+            agent.meta_replay.add(tr)
+        agent.note_episode(ep, metas, T)
+
+
+def make(processes: int, episodes: int = 10) -> SiloAgent:
+    cfg = TrainConfig(meta="learned", batch_size=32, hidden=32, updates_per_episode=7, learner_processes=processes)
+    agent = SiloAgent(cfg, OBS, ACT, T)
+    add_episodes(agent, episodes, 0)
+    return agent
+
+
+def assert_same(one: SiloAgent, two: SiloAgent) -> None:
+    w1, w2 = one.weights(), two.weights()
+    assert w1.keys() == w2.keys()
+    for k in w1:
+        assert torch.equal(w1[k], w2[k]), k
+    o1, o2 = one.optimizer_state()["meta"]["state"], two.optimizer_state()["meta"]["state"]
+    assert o1.keys() == o2.keys() and len(o1) > 0
+    for i in o1:
+        for name in o1[i]:
+            assert torch.equal(o1[i][name], o2[i][name]), (i, name)
+
+
+def test_two_learner_processes_give_the_same_weights_stats_and_adam_state() -> None:
+    one, two = make(1), make(2)
+    try:
+        for phase, steps in enumerate([None, 1, 13, None]):
+            torch.manual_seed(phase)  # SAC's draws come from torch's global generator: the same for both
+            s1 = one.update(steps)
+            torch.manual_seed(phase)
+            s2 = two.update(steps)
+            assert s1 == s2 and "meta/q_loss" in s1
+            add_episodes(one, 2, 100 + phase)  # new episodes move the meta normalisers between phases
+            add_episodes(two, 2, 100 + phase)
+        assert one.updates == two.updates == 7 + 1 + 13 + 7
+        assert two._meta_worker is not None and one._meta_worker is None
+        assert_same(one, two)
+    finally:
+        two.close()
+
+
+def test_checkpoint_and_resume_with_a_worker_match_one_process(tmp_path: Path) -> None:
+    one, two, resumed = make(1), make(2), make(2, episodes=0)
+    try:
+        torch.manual_seed(3)
+        one.update()
+        torch.manual_seed(3)
+        two.update()
+        save_checkpoint(two, tmp_path / "ck")  # pulls the worker's Adam state
+        load_checkpoint(resumed, tmp_path / "ck")
+        for agent in (one, resumed):
+            torch.manual_seed(4)
+            agent.update(9)
+        assert_same(one, resumed)
+        # weights loaded into an agent whose worker is already running reach that worker
+        two.load_weights(one.weights())
+        two.load_optimizer_state(copy.deepcopy(one.optimizer_state()))  # torch would alias the tensors
+        two.rng.bit_generator.state = one.rng.bit_generator.state
+        for agent in (one, two):
+            torch.manual_seed(5)
+            agent.update(4)
+        assert_same(one, two)
+    finally:
+        two.close()
+        resumed.close()
+
+
+def test_a_dead_worker_is_a_clear_error() -> None:
+    agent = make(2)
+    try:
+        agent.update(1)
+        worker = agent._meta_worker
+        assert worker is not None
+        worker.proc.kill()
+        worker.proc.wait()
+        with pytest.raises(MetaWorkerError, match=r"meta worker \(pid \d+\) exited with code -9"):
+            agent.update(1)
+    finally:
+        agent.close()
+
+
+def test_close_stops_the_worker_and_a_later_update_starts_another() -> None:
+    agent = make(2)
+    agent.update(1)
+    worker = agent._meta_worker
+    assert worker is not None
+    agent.close()
+    assert worker.proc.poll() == 0  # exited cleanly on EOF
+    agent.update(1)
+    assert agent._meta_worker is not None and agent._meta_worker.proc.pid != worker.proc.pid
+    agent.close()
+
+
+def frame(header: dict, tensors: dict[str, torch.Tensor] | None = None) -> bytes:
+    buf = io.BytesIO()
+    write_frame(buf, header, tensors)
+    return buf.getvalue()
+
+
+def serve_bytes(data: bytes) -> tuple[int, list[dict]]:
+    out = io.BytesIO()
+    code = serve(io.BytesIO(data), out, LearnedMeta(OBS, 3, 16))
+    out.seek(0)
+    replies = []
+    while True:
+        try:
+            replies.append(read_frame(out)[0])
+        except EOFError:
+            return code, replies
+
+
+BAD_FRAMES = [
+    ("header length over the limit", (1 << 40).to_bytes(8, "big"), "header length"),
+    ("header not JSON", (5).to_bytes(8, "big") + b"{nope", "not JSON"),
+    ("header without cmd", (2).to_bytes(8, "big") + b"{}" + (0).to_bytes(8, "big"), "string 'cmd'"),
+    (
+        "payload not safetensors",
+        (13).to_bytes(8, "big") + b'{"cmd":"get"}' + (3).to_bytes(8, "big") + b"abc",
+        "safetensors",
+    ),
+    ("unknown command", frame({"cmd": "train"}), "unknown command 'train'"),
+    ("update without buffers", frame({"cmd": "update", "steps": 1, "epsilon": 0.5}), "is missing"),
+]
+
+
+@pytest.mark.parametrize("name,data,message", BAD_FRAMES, ids=[b[0] for b in BAD_FRAMES])
+def test_a_malformed_frame_gets_an_error_reply_and_a_non_zero_exit(name: str, data: bytes, message: str) -> None:
+    code, replies = serve_bytes(data)
+    assert code == 1
+    assert len(replies) == 1 and replies[0]["cmd"] == "error" and message in replies[0]["error"]
+
+
+def test_a_wrong_shape_is_named() -> None:
+    meta = LearnedMeta(OBS, 3, 16)
+    tensors = {f"b.{k}": v for k, v in meta.named_buffers()}
+    tensors["b.q.inputs.obs_norm.mean"] = torch.zeros(OBS + 1)
+    code, replies = serve_bytes(frame({"cmd": "update", "steps": 0, "epsilon": 0.1}, tensors))
+    assert code == 1 and "'b.q.inputs.obs_norm.mean' has shape (9,)" in replies[0]["error"]
+
+
+def test_get_returns_the_state_and_eof_ends_the_worker_cleanly() -> None:
+    code, replies = serve_bytes(frame({"cmd": "get"}))
+    assert code == 0 and [r["cmd"] for r in replies] == ["state"]
+    out = io.BytesIO()
+    meta = LearnedMeta(OBS, 3, 16)
+    serve(io.BytesIO(frame({"cmd": "get"})), out, meta)
+    out.seek(0)
+    _, tensors = read_frame(out)
+    assert tensors.keys() == full_state(meta).keys()
+
+
+@pytest.mark.parametrize(
+    "fields,message",
+    [
+        ({"learner_processes": 3}, "learner_processes must be 1 or 2"),
+        ({"learner_processes": 2, "learner_threads": 2}, "one or the other"),
+    ],
+)
+def test_learner_processes_config_is_checked(fields: dict, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        TrainConfig(**fields)
+
+
+TRAIN_CFG = TrainConfig(
+    meta="learned",
+    seed=3,
+    steps=10**7,  # never reached: the signal stops the run
+    updates_per_episode=5,
+    batch_size=32,
+    eval_every=400,
+    eval_num=3,
+    checkpoint_every=10**9,
+    warmup_episodes=4,
+    random_action_episodes=4,
+    learner_processes=2,
+)
+TRAIN_SCRIPT = """
+import json, sys
+from pathlib import Path
+from silo.config import TrainConfig
+from silo.testing.fakes import PointReachEnv, point_demos
+from silo.train import train
+cfg = TrainConfig.from_dict(json.loads(sys.argv[2]))
+try:
+    train(cfg, Path(sys.argv[1]), progress=False, env=PointReachEnv(),
+          train_demos=point_demos(5, 0), eval_demos=point_demos(3, 1))
+except KeyboardInterrupt as exc:
+    print(f"interrupted: {exc}", file=sys.stderr)
+    sys.exit(130)
+"""
+
+
+def _train(cfg: TrainConfig, out: Path, resume: bool = False) -> dict[str, torch.Tensor]:
+    train(
+        cfg,
+        out,
+        resume=resume,
+        progress=False,
+        env=PointReachEnv(),
+        train_demos=point_demos(5, 0),
+        eval_demos=point_demos(3, 1),
+    )
+    return load_file(str(out / "checkpoint" / "weights.safetensors"))
+
+
+def test_ctrl_c_to_the_process_group_checkpoints_and_the_resumed_run_equals_one_process(tmp_path: Path) -> None:
+    """A Ctrl-C reaches the learner and its meta worker (one process group): the worker keeps
+    going, the learner checkpoints (pulling the worker's Adam state) and exits 130; resumed with
+    a new worker, the run ends with the weights of an unstopped one-process run."""
+    out = tmp_path / "stopped"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", TRAIN_SCRIPT, str(out), json.dumps(TRAIN_CFG.to_dict())],
+        cwd=ROOT,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,  # its own group, as a terminal's foreground job
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "metrics.csv").exists():  # past the first evaluation (400 env steps)
+            assert proc.poll() is None, proc.communicate()[1]
+            assert time.monotonic() < deadline, "the run wrote no evaluation in 120 s"
+            time.sleep(0.1)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err
+    assert "MetaWorkerError" not in err
+    stopped_at = int(json.loads((out / "checkpoint" / "state.json").read_text())["env_steps"])
+    assert stopped_at >= 400
+
+    final = stopped_at + 300
+    b = _train(dataclasses.replace(TRAIN_CFG, steps=final), out, resume=True)
+    a = _train(dataclasses.replace(TRAIN_CFG, steps=final, learner_processes=1), tmp_path / "straight")
+    assert a.keys() == b.keys()
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)
