@@ -426,6 +426,7 @@ def test_end_to_end_obstacle_push_with_metrics(redis_proc: RedisProcess, redis_s
         train_demos=str(train),
         eval_demos=str(test),
         init_weights=str(tmp_path / "init.safetensors"),
+        learner_processes=2,  # the learner's meta steps in a child process (silo.meta_worker)
     )
     out = tmp_path / "run"
     args = [*cfg_flags(cfg), "--out", str(out), "--actors", "2", "--metrics-port", "0", "--grpc-port", "0"]
@@ -440,10 +441,12 @@ def test_end_to_end_obstacle_push_with_metrics(redis_proc: RedisProcess, redis_s
         "actor-1": "silo_actor_env_steps",
     }
     scraped: dict[str, dict[str, Any]] = {}
+    workers_seen: set[int] = set()
     try:
         # scrape each endpoint as soon as it registers (the run is short: some finish early)
         deadline = time.monotonic() + 300
         while len(scraped) < len(expected) and proc.poll() is None and time.monotonic() < deadline:
+            workers_seen |= meta_worker_pids()
             for role, address in ctl.endpoints().items():
                 if role in expected and role not in scraped:
                     try:
@@ -457,11 +460,16 @@ def test_end_to_end_obstacle_push_with_metrics(redis_proc: RedisProcess, redis_s
         assert "silo_learner_replay_episodes" in scraped["learner"] and "silo_limiter_diff" in scraped["learner"]
         assert scraped["replay"]["silo_replay_up"].samples[0].value == 1.0
         assert "silo_actor_env_step_seconds" in scraped["actor-0"]
+        while proc.poll() is None and time.monotonic() < deadline + 60:
+            workers_seen |= meta_worker_pids()
+            time.sleep(0.3)
         rc = proc.wait(360)
         assert rc == 0, (tmp_path / "driver.log").read_text()[-4000:]
     finally:
         kill_group(proc)
         kill_pid_files(out / "learner.pid")
+    assert workers_seen, "no silo.meta_worker process ran beside the learner"
+    assert not workers_seen & meta_worker_pids(), "the learner's meta worker outlived the run"
     final = json.loads((out / "final_eval.json").read_text())
     assert final["num_demos"] == 2 and 0.0 <= final["success_rate"] <= 1.0
     rows = (out / "metrics.csv").read_text().splitlines()
@@ -479,6 +487,19 @@ def test_end_to_end_obstacle_push_with_metrics(redis_proc: RedisProcess, redis_s
     final_weights = load_file(str(out / "checkpoint" / "weights.safetensors"))
     count = float(final_weights["low.actor.inputs.obs_norm.count"])
     assert count == 1000.0 + 2 * run["learner_env_steps"]  # observations twice: own goals + HER
+
+
+def meta_worker_pids() -> set[int]:
+    """Pids of running `python -m silo.meta_worker` processes (read from /proc)."""
+    pids = set()
+    for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
+        try:
+            args = cmdline.read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if b"silo.meta_worker" in args:
+            pids.add(int(cmdline.parent.name))
+    return pids
 
 
 @pytest.mark.slow
