@@ -11,16 +11,23 @@ Then the same real update with `learner_threads = 2` (the meta step on a second 
 SAC step; the same numbers), and with `learner_processes = 2` (each call's meta steps in a child
 process beside the SAC steps, `silo.meta_worker`; the same numbers), against the bare SAC step on
 one thread and on two torch threads (the fair baseline for a learner given two cores). The
-process figures are measured both per gradient step (`update(1)`, what the distributed learner
-calls, one round trip per step) and per rollout (`update(50)`, the paper's schedule that
-`silo train` runs).
+process figures are measured per gradient step (`update(1)`, one round trip per step), per chunk
+of 10 (`update(10)`, what the distributed learner calls, `update_chunk`) and per rollout
+(`update(50)`, the paper's schedule that `silo train` runs). The headline,
+`ratio_two_processes_over_best_bare`, is the per-rollout figure against the faster of the two bare
+SAC baselines (one or two torch threads), so the two-core update is not credited with a second
+core the baseline was denied.
 Last, the matrix-multiply FLOPs of one SAC step and one meta step (counted by torch's
 `FlopCounterMode`, forward and backward): at these sizes most of both steps is matmul, so
 sac / (sac + meta) is the ratio the real update could reach if it ran its matmuls as fast as the
 bare SAC step does and everything else were free (a ceiling for the one-thread ratio).
 Writes bench/results/learner_speed.json.
 
-    python bench/learner_speed.py [--updates 300] [--rounds 3]
+Every figure is timed once per round, all of them in turn, over several rounds; each ratio is the
+median over rounds of the two figures of the same round (paired: the machine's speed drifts
+between rounds on a shared host), the rates are medians over rounds.
+
+    python bench/learner_speed.py [--updates 100] [--rounds 9]
 """
 
 from __future__ import annotations
@@ -80,8 +87,8 @@ def matmul_flops(fn: Callable[[], object]) -> int:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--updates", type=int, default=300)
-    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--updates", type=int, default=100, help="gradient steps per timing")
+    parser.add_argument("--rounds", type=int, default=9, help="rounds; ratios are paired within a round")
     parser.add_argument("--out", default="bench/results/learner_speed.json")
     args = parser.parse_args()
     torch.set_num_threads(1)
@@ -111,33 +118,38 @@ def main() -> None:
     threaded = filled_agent(learner_threads=2)
     two_proc = filled_agent(learner_processes=2)
 
-    def bare_two_torch_threads() -> float:
-        torch.set_num_threads(2)
-        try:
-            return rate(lambda: agent.low.update(bare_batch), args.updates)
-        finally:
-            torch.set_num_threads(1)
-
-    real_rates, bare_rates, sac_only_rates, both_rates, thr_rates, bare2_rates = [], [], [], [], [], []
-    proc1_rates, proc50_rates = [], []
-    rate(lambda: agent.update(1), 20)  # warm up
-    rate(lambda: threaded.update(1), 20)
-    rate(lambda: two_proc.update(1), 20)  # also starts the worker
-    phases = max(1, args.updates // 50)
+    # name -> (call, gradient steps per call, torch threads while timed); each round times every
+    # one for ~`updates` gradient steps
+    runs: dict[str, tuple[Callable[[], object], int, int]] = {
+        "real": (lambda: agent.update(1), 1, 1),
+        "bare": (lambda: agent.low.update(bare_batch), 1, 1),
+        "sampled_sac": (lambda: agent.low.update(agent.low_replay.sample(256, 0.8, rng)), 1, 1),
+        "bare_sac_plus_meta": (bare_both, 1, 1),
+        "threads_2": (lambda: threaded.update(1), 1, 1),
+        "bare_torch_threads_2": (lambda: agent.low.update(bare_batch), 1, 2),
+        "processes_2_per_step": (lambda: two_proc.update(1), 1, 1),
+        "processes_2_per_chunk_10": (lambda: two_proc.update(10), 10, 1),
+        "processes_2_per_rollout": (lambda: two_proc.update(50), 50, 1),
+    }
+    for fn, _, _ in runs.values():  # warm up (also starts the meta worker)
+        fn()
+    rates: dict[str, list[float]] = {name: [] for name in runs}
     for _ in range(args.rounds):
-        proc1_rates.append(rate(lambda: two_proc.update(1), args.updates))
-        proc50_rates.append(50 * rate(lambda: two_proc.update(50), phases))
-        real_rates.append(rate(lambda: agent.update(1), args.updates))
-        bare_rates.append(rate(lambda: agent.low.update(bare_batch), args.updates))
-        sac_only_rates.append(rate(lambda: agent.low.update(agent.low_replay.sample(256, 0.8, rng)), args.updates))
-        both_rates.append(rate(bare_both, args.updates))
-        thr_rates.append(rate(lambda: threaded.update(1), args.updates))
-        bare2_rates.append(bare_two_torch_threads())
-    med = statistics.median
-    real, bare, sac_sampled, both = (med(x) for x in (real_rates, bare_rates, sac_only_rates, both_rates))
-    thr, bare2 = med(thr_rates), med(bare2_rates)
-    proc1, proc50 = med(proc1_rates), med(proc50_rates)
+        for name, (fn, per_call, threads) in runs.items():
+            torch.set_num_threads(threads)
+            rates[name].append(per_call * rate(fn, max(1, args.updates // per_call)))
+        torch.set_num_threads(1)
     two_proc.close()
+    med = statistics.median
+
+    def paired(num: str, den: str | tuple[str, str]) -> float:
+        """Median over rounds of num / den within the same round (den: one name, or the faster of two)."""
+        names = (den,) if isinstance(den, str) else den
+        return med(rates[num][i] / max(rates[d][i] for d in names) for i in range(args.rounds))
+
+    real, bare, sac_sampled, both = (med(rates[k]) for k in ("real", "bare", "sampled_sac", "bare_sac_plus_meta"))
+    thr, bare2 = med(rates["threads_2"]), med(rates["bare_torch_threads_2"])
+    proc1, proc10, proc50 = (med(rates[f"processes_2_per_{k}"]) for k in ("step", "chunk_10", "rollout"))
     sac_flops = matmul_flops(lambda: agent.low.update(bare_batch))
     meta_flops = matmul_flops(lambda: agent.learned_meta.update(meta_batch))
     ceiling = sac_flops / (sac_flops + meta_flops)
@@ -146,19 +158,30 @@ def main() -> None:
         "real_updates_per_s": round(real, 1),
         "bare_sac_updates_per_s": round(bare, 1),
         "sampled_sac_updates_per_s": round(sac_sampled, 1),
-        "ratio_real_over_bare": round(real / bare, 3),
-        "ratio_sampled_sac_over_bare": round(sac_sampled / bare, 3),
+        "ratio_real_over_bare": round(paired("real", "bare"), 3),
+        "ratio_sampled_sac_over_bare": round(paired("sampled_sac", "bare"), 3),
         "bare_sac_plus_meta_updates_per_s": round(both, 1),
-        "ratio_real_over_bare_sac_plus_meta": round(real / both, 3),
+        "ratio_real_over_bare_sac_plus_meta": round(paired("real", "bare_sac_plus_meta"), 3),
         "real_learner_threads_2_updates_per_s": round(thr, 1),
         "bare_sac_torch_threads_2_updates_per_s": round(bare2, 1),
-        "ratio_real_learner_threads_2_over_bare": round(thr / bare, 3),
-        "ratio_real_learner_threads_2_over_bare_torch_threads_2": round(thr / bare2, 3),
+        "ratio_real_learner_threads_2_over_bare": round(paired("threads_2", "bare"), 3),
+        "ratio_real_learner_threads_2_over_bare_torch_threads_2": round(paired("threads_2", "bare_torch_threads_2"), 3),
         "real_learner_processes_2_per_step_updates_per_s": round(proc1, 1),
+        "real_learner_processes_2_per_chunk_10_updates_per_s": round(proc10, 1),
         "real_learner_processes_2_per_rollout_updates_per_s": round(proc50, 1),
-        "ratio_real_learner_processes_2_per_step_over_bare": round(proc1 / bare, 3),
-        "ratio_real_learner_processes_2_per_rollout_over_bare": round(proc50 / bare, 3),
-        "ratio_real_learner_processes_2_per_rollout_over_bare_torch_threads_2": round(proc50 / bare2, 3),
+        "ratio_real_learner_processes_2_per_step_over_bare": round(paired("processes_2_per_step", "bare"), 3),
+        "ratio_real_learner_processes_2_per_chunk_10_over_bare": round(paired("processes_2_per_chunk_10", "bare"), 3),
+        "ratio_real_learner_processes_2_per_rollout_over_bare": round(paired("processes_2_per_rollout", "bare"), 3),
+        "ratio_real_learner_processes_2_per_rollout_over_bare_torch_threads_2": round(
+            paired("processes_2_per_rollout", "bare_torch_threads_2"), 3
+        ),
+        "ratio_two_processes_over_best_bare": round(
+            paired("processes_2_per_rollout", ("bare", "bare_torch_threads_2")), 3
+        ),
+        "ratio_two_processes_over_best_bare_per_round": [
+            round(rates["processes_2_per_rollout"][i] / max(rates["bare"][i], rates["bare_torch_threads_2"][i]), 3)
+            for i in range(args.rounds)
+        ],
         "sac_step_mflop": round(sac_flops / 1e6, 1),
         "meta_step_mflop": round(meta_flops / 1e6, 1),
         "matmul_flop_ceiling_ratio": round(ceiling, 3),
