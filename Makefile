@@ -56,6 +56,7 @@ lint: setup
 bench: setup
 	$(BIN)/python bench/env_speed.py
 	$(BIN)/python bench/learner_speed.py
+	$(BIN)/python bench/train_speed.py
 	$(BIN)/python bench/adam_fused.py
 	$(BIN)/python bench/grpc_latency.py
 	$(BIN)/python bench/replay_insert.py
