@@ -70,7 +70,7 @@ import torch
 
 from silo.agent import SiloAgent
 from silo.checkpoint import init_from_weights
-from silo.config import TrainConfig
+from silo.config import TrainConfig, for_resume, given_fields
 from silo.distributed.control import ControlPlane
 from silo.distributed.learner_checkpoint import load_learner_checkpoint, save_learner_checkpoint
 from silo.distributed.rate_limiter import SampleToInsertRatio
@@ -668,16 +668,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def config_for(args: argparse.Namespace, out: Path) -> TrainConfig:
-    """The run's config: the checkpoint's when resuming (only --steps may change it), else
-    `<out>/config.json` (as the driver writes it) with the flags given on top, else the flags'."""
+    """The run's config: the checkpoint's when resuming (the flags of `RESUME_FIELDS` on top:
+    --steps and how the updates run), else `<out>/config.json` (as the driver writes it) with the
+    flags given on top, else the flags'."""
     from silo.checkpoint import read_config
     from silo.cli import _config_from_args
 
-    names = [f.name for f in dataclasses.fields(TrainConfig)]
-    given = {n: getattr(args, n) for n in names if getattr(args, n) is not None}
+    given = given_fields(args)
     if (out / "checkpoint" / "config.json").is_file():
-        cfg = read_config(out / "checkpoint")
-        return dataclasses.replace(cfg, steps=args.steps) if args.steps is not None else cfg
+        return for_resume(read_config(out / "checkpoint"), given)
     if (out / "config.json").is_file():
         return dataclasses.replace(TrainConfig.from_dict(json.loads((out / "config.json").read_text())), **given)
     return _config_from_args(args)

@@ -55,7 +55,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from silo.config import TrainConfig
+from silo.config import RESUME_FIELDS, TrainConfig, for_resume, given_fields
 from silo.distributed.auth import TOKEN_ENV
 from silo.distributed.control import ControlPlane
 from silo.distributed.redis_server import RedisProcess, start_local_redis
@@ -410,7 +410,7 @@ def run_distributed(
     if resume:
         if not (ckpt / "config.json").is_file():
             raise FileNotFoundError(f"{out} holds no checkpoint to resume")
-        cfg = dataclasses.replace(read_config(ckpt), steps=cfg.steps)
+        cfg = dataclasses.replace(read_config(ckpt), **{k: getattr(cfg, k) for k in RESUME_FIELDS})
         start_env_steps = int(read_state(ckpt)["env_steps"])
     elif ckpt.exists():
         raise FileExistsError(f"{out} already holds a run; pass --resume to continue it or pick another --out")
@@ -489,6 +489,13 @@ def run_distributed(
             reachable_host(opts.metrics_host, public),
             "--steps",
             str(cfg.steps),
+            # how the updates run may change on a resume (RESUME_FIELDS): the learner takes it from here
+            "--torch-threads",
+            str(cfg.torch_threads),
+            "--learner-threads",
+            str(cfg.learner_threads),
+            "--learner-processes",
+            str(cfg.learner_processes),
         ]
         if opts.env_factory:
             learner_args += ["--env-factory", opts.env_factory]
@@ -693,18 +700,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def config_from_args(args: argparse.Namespace) -> TrainConfig:
-    """The flags' config; with --resume only --steps counts (the checkpoint's config is used)."""
+    """The flags' config; with --resume the checkpoint's, with the flags of `RESUME_FIELDS` (--steps,
+    --torch-threads, --learner-threads, --learner-processes) on top."""
+    from silo.checkpoint import read_config
     from silo.cli import _config_from_args
 
     if args.resume:
-        return TrainConfig(steps=args.steps) if args.steps is not None else _resume_steps(Path(args.out))
+        ckpt = Path(args.out) / "checkpoint"
+        # no checkpoint: run_distributed says so
+        saved = read_config(ckpt) if (ckpt / "config.json").is_file() else TrainConfig()
+        return for_resume(saved, given_fields(args))
     return _config_from_args(args)
-
-
-def _resume_steps(out: Path) -> TrainConfig:
-    from silo.checkpoint import read_config
-
-    return read_config(out / "checkpoint")
 
 
 def sigterm_as_interrupt() -> None:

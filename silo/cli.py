@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from silo.config import TrainConfig, field_help
+from silo.config import TrainConfig, field_help, for_resume, given_fields
 
 
 def _add_config_flags(parser: argparse.ArgumentParser) -> None:
@@ -28,13 +28,21 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
 
 
 def _config_from_args(args: argparse.Namespace) -> TrainConfig:
-    values = {
-        f.name: getattr(args, f.name) for f in dataclasses.fields(TrainConfig) if getattr(args, f.name) is not None
-    }
+    values = given_fields(args)
     task = values.get("task", TrainConfig.task)
     values.setdefault("train_demos", f"data/{task}-train.h5")
     values.setdefault("eval_demos", f"data/{task}-test.h5")
     return TrainConfig(**values)
+
+
+def _train_config(args: argparse.Namespace) -> TrainConfig:
+    """The flags' config; with --resume the checkpoint's in --out, with the flags of
+    `RESUME_FIELDS` (--steps, --torch-threads, --learner-threads, --learner-processes) on top."""
+    if args.resume:
+        from silo.checkpoint import read_config
+
+        return for_resume(read_config(Path(args.out) / "checkpoint"), given_fields(args))
+    return _config_from_args(args)
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -43,14 +51,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     from silo.train import train
 
     out = Path(args.out)
-    if args.resume:
-        from silo.checkpoint import read_config
-
-        cfg = read_config(out / "checkpoint")
-        if args.steps is not None:
-            cfg = dataclasses.replace(cfg, steps=args.steps)
-    else:
-        cfg = _config_from_args(args)
+    cfg = _train_config(args)
     result = train(cfg, out, resume=args.resume, progress=not args.no_progress)
     print(json.dumps({k: result[k] for k in ("success_rate", "coverage", "subgoal_reach_rate", "num_demos")}))
     return 0

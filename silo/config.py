@@ -185,6 +185,23 @@ class TrainConfig:
         return cls(**values)
 
 
+RESUME_FIELDS = ("steps", "torch_threads", "learner_threads", "learner_processes")
+"""The fields a resumed run takes from its command line instead of its checkpoint: the env-step
+budget and how the updates run (threads, processes: the same numbers either way). Every other
+field is the checkpoint's."""
+
+
+def for_resume(saved: TrainConfig, given: dict[str, Any]) -> TrainConfig:
+    """`saved` (a checkpoint's config) with those of the `given` fields (the flags set on the
+    command line) that are in `RESUME_FIELDS`; the others are ignored."""
+    return dataclasses.replace(saved, **{k: v for k, v in given.items() if k in RESUME_FIELDS})
+
+
+def given_fields(args: Any) -> dict[str, Any]:
+    """The config fields set on an argparse namespace (flags left out are None)."""
+    return {f.name: getattr(args, f.name) for f in fields(TrainConfig) if getattr(args, f.name, None) is not None}
+
+
 def field_help() -> dict[str, str]:
     """Field name -> docstring, read from this module's source (used for CLI help)."""
     source = inspect.getsource(TrainConfig)

@@ -556,8 +556,17 @@ def test_learner_kill9_resumes_from_checkpoint_then_ctrl_c_and_resume(tmp_path: 
 
         # resume to a little past the checkpoint: what is tested is that it continues, not its speed
         resume_steps = int(ckpt_state()["env_steps"]) + 2000
-        procs.append(driver([*args, "--resume", "--steps", str(resume_steps)], env, log))
+        # how the updates run may change on a resume (RESUME_FIELDS): the meta steps in a child process
+        resume_args = [*args, "--resume", "--steps", str(resume_steps), "--learner-processes", "2"]
+        procs.append(driver(resume_args, env, log))
+        workers_seen: set[int] = set()
+        deadline = time.monotonic() + 360
+        while procs[1].poll() is None and time.monotonic() < deadline:
+            workers_seen |= meta_worker_pids()
+            time.sleep(0.3)
         assert procs[1].wait(360) == 0, log.read_text()[-3000:]
+        assert workers_seen, "the resumed learner ran no meta worker"
+        assert json.loads((out / "checkpoint" / "config.json").read_text())["learner_processes"] == 2
     finally:
         for p in procs:
             kill_group(p)
