@@ -2,35 +2,19 @@
 
 from __future__ import annotations
 
-import numpy as np
 import pytest
 import torch
 
 from silo.agent import SiloAgent
 from silo.config import TrainConfig
-from silo.replay import LowEpisode, MetaTransition
+from silo.testing.runs import add_random_episodes
 
 OBS, ACT, T, W = 8, 2, 20, 5
 
 
 def filled(threads: int) -> SiloAgent:
     agent = SiloAgent(TrainConfig(meta="learned", batch_size=32, hidden=32, learner_threads=threads), OBS, ACT, T)
-    rng = np.random.default_rng(0)
-    for _ in range(10):
-        obs = rng.normal(size=(T + 1, OBS)).astype(np.float32)
-        ag = obs[:, :3] * 0.05
-        ep = LowEpisode(
-            obs=obs, achieved=ag, goals=ag[1:] + 0.01, actions=rng.uniform(-1, 1, (T, ACT)).astype(np.float32)
-        )
-        metas = []
-        for j in range(3):
-            c = rng.normal(size=(W, 3)).astype(np.float32)
-            m = np.ones(W, np.float32)
-            metas.append(MetaTransition(obs[j], c, m, int(rng.integers(W)), float(j % 2), obs[j + 1], c, m, j == 2))
-        agent.low_replay.add(ep)
-        for tr in metas:
-            agent.meta_replay.add(tr)
-        agent.note_episode(ep, metas, T)
+    add_random_episodes(agent, 10, 0, W)
     return agent
 
 

@@ -446,7 +446,7 @@ def test_end_to_end_obstacle_push_with_metrics(redis_proc: RedisProcess, redis_s
         # scrape each endpoint as soon as it registers (the run is short: some finish early)
         deadline = time.monotonic() + 300
         while len(scraped) < len(expected) and proc.poll() is None and time.monotonic() < deadline:
-            workers_seen |= meta_worker_pids()
+            workers_seen |= meta_worker_pids(proc.pid)
             for role, address in ctl.endpoints().items():
                 if role in expected and role not in scraped:
                     try:
@@ -461,15 +461,15 @@ def test_end_to_end_obstacle_push_with_metrics(redis_proc: RedisProcess, redis_s
         assert scraped["replay"]["silo_replay_up"].samples[0].value == 1.0
         assert "silo_actor_env_step_seconds" in scraped["actor-0"]
         while proc.poll() is None and time.monotonic() < deadline + 60:
-            workers_seen |= meta_worker_pids()
+            workers_seen |= meta_worker_pids(proc.pid)
             time.sleep(0.3)
         rc = proc.wait(360)
         assert rc == 0, (tmp_path / "driver.log").read_text()[-4000:]
+        assert workers_seen, "no silo.meta_worker process ran beside the learner"
+        assert not meta_worker_pids(proc.pid), "the learner's meta worker outlived the run"
     finally:
         kill_group(proc)
         kill_pid_files(out / "learner.pid")
-    assert workers_seen, "no silo.meta_worker process ran beside the learner"
-    assert not workers_seen & meta_worker_pids(), "the learner's meta worker outlived the run"
     final = json.loads((out / "final_eval.json").read_text())
     assert final["num_demos"] == 2 and 0.0 <= final["success_rate"] <= 1.0
     rows = (out / "metrics.csv").read_text().splitlines()
@@ -489,16 +489,18 @@ def test_end_to_end_obstacle_push_with_metrics(redis_proc: RedisProcess, redis_s
     assert count == 1000.0 + 2 * run["learner_env_steps"]  # observations twice: own goals + HER
 
 
-def meta_worker_pids() -> set[int]:
-    """Pids of running `python -m silo.meta_worker` processes (read from /proc)."""
+def meta_worker_pids(sid: int) -> set[int]:
+    """Pids of live `python -m silo.meta_worker` processes in session `sid` (a driver's: other
+    runs on the machine have their own)."""
     pids = set()
     for cmdline in Path("/proc").glob("[0-9]*/cmdline"):
+        pid = int(cmdline.parent.name)
         try:
             args = cmdline.read_bytes().split(b"\0")
-        except OSError:
+            if b"silo.meta_worker" in args and os.getsid(pid) == sid and alive(pid):
+                pids.add(pid)
+        except (OSError, ProcessLookupError):
             continue
-        if b"silo.meta_worker" in args:
-            pids.add(int(cmdline.parent.name))
     return pids
 
 
@@ -562,7 +564,7 @@ def test_learner_kill9_resumes_from_checkpoint_then_ctrl_c_and_resume(tmp_path: 
         workers_seen: set[int] = set()
         deadline = time.monotonic() + 360
         while procs[1].poll() is None and time.monotonic() < deadline:
-            workers_seen |= meta_worker_pids()
+            workers_seen |= meta_worker_pids(procs[1].pid)
             time.sleep(0.3)
         assert procs[1].wait(360) == 0, log.read_text()[-3000:]
         assert workers_seen, "the resumed learner ran no meta worker"

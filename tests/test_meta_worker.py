@@ -15,7 +15,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 import torch
 from safetensors.torch import load_file
@@ -25,9 +24,7 @@ from silo.agents.meta import LearnedMeta
 from silo.checkpoint import load_checkpoint, save_checkpoint
 from silo.config import TrainConfig
 from silo.meta_worker import MetaWorkerError, full_state, read_frame, serve, write_frame
-from silo.replay import LowEpisode, MetaTransition
-from silo.testing.fakes import PointReachEnv, point_demos
-from silo.train import train
+from silo.testing.runs import FAKE_TRAIN_SCRIPT, add_random_episodes, train_on_fake
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -35,22 +32,7 @@ OBS, ACT, T, W = 8, 2, 20, 5
 
 
 def add_episodes(agent: SiloAgent, n: int, seed: int) -> None:
-    rng = np.random.default_rng(seed)
-    for _ in range(n):
-        obs = rng.normal(size=(T + 1, OBS)).astype(np.float32)
-        ag = obs[:, :3] * 0.05
-        ep = LowEpisode(
-            obs=obs, achieved=ag, goals=ag[1:] + 0.01, actions=rng.uniform(-1, 1, (T, ACT)).astype(np.float32)
-        )
-        metas = []
-        for j in range(3):
-            c = rng.normal(size=(W, 3)).astype(np.float32)
-            m = np.ones(W, np.float32)
-            metas.append(MetaTransition(obs[j], c, m, int(rng.integers(W)), float(j % 2), obs[j + 1], c, m, j == 2))
-        agent.low_replay.add(ep)
-        for tr in metas:
-            agent.meta_replay.add(tr)
-        agent.note_episode(ep, metas, T)
+    add_random_episodes(agent, n, seed, W)
 
 
 def make(processes: int, episodes: int = 10) -> SiloAgent:
@@ -225,32 +207,10 @@ TRAIN_CFG = TrainConfig(
     random_action_episodes=4,
     learner_processes=2,
 )
-TRAIN_SCRIPT = """
-import json, sys
-from pathlib import Path
-from silo.config import TrainConfig
-from silo.testing.fakes import PointReachEnv, point_demos
-from silo.train import train
-cfg = TrainConfig.from_dict(json.loads(sys.argv[2]))
-try:
-    train(cfg, Path(sys.argv[1]), progress=False, env=PointReachEnv(),
-          train_demos=point_demos(5, 0), eval_demos=point_demos(3, 1))
-except KeyboardInterrupt as exc:
-    print(f"interrupted: {exc}", file=sys.stderr)
-    sys.exit(130)
-"""
 
 
 def _train(cfg: TrainConfig, out: Path, resume: bool = False) -> dict[str, torch.Tensor]:
-    train(
-        cfg,
-        out,
-        resume=resume,
-        progress=False,
-        env=PointReachEnv(),
-        train_demos=point_demos(5, 0),
-        eval_demos=point_demos(3, 1),
-    )
+    train_on_fake(cfg, out, resume=resume)
     return load_file(str(out / "checkpoint" / "weights.safetensors"))
 
 
@@ -260,7 +220,7 @@ def test_ctrl_c_to_the_process_group_checkpoints_and_the_resumed_run_equals_one_
     a new worker, the run ends with the weights of an unstopped one-process run."""
     out = tmp_path / "stopped"
     proc = subprocess.Popen(
-        [sys.executable, "-c", TRAIN_SCRIPT, str(out), json.dumps(TRAIN_CFG.to_dict())],
+        [sys.executable, "-c", FAKE_TRAIN_SCRIPT, str(out), json.dumps(TRAIN_CFG.to_dict())],
         cwd=ROOT,
         stderr=subprocess.PIPE,
         text=True,

@@ -18,8 +18,7 @@ from safetensors.torch import load_file
 
 from silo.checkpoint import CheckpointError
 from silo.config import TrainConfig
-from silo.testing.fakes import PointReachEnv, point_demos
-from silo.train import train
+from silo.testing.runs import FAKE_TRAIN_SCRIPT, train_on_fake
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -40,15 +39,7 @@ def _cfg(steps: int) -> TrainConfig:
 
 
 def _run(cfg: TrainConfig, out: Path, resume: bool = False) -> None:
-    train(
-        cfg,
-        out,
-        resume=resume,
-        progress=False,
-        env=PointReachEnv(),
-        train_demos=point_demos(5, 0),
-        eval_demos=point_demos(3, 1),
-    )
+    train_on_fake(cfg, out, resume=resume)
 
 
 def test_resume_continues_exactly(tmp_path: Path) -> None:
@@ -90,20 +81,7 @@ def test_bad_config_value_names_the_field() -> None:
 
 
 SIGNAL_CFG = _cfg(10**7)  # the steps are never reached: the signal stops the run
-SCRIPT = """
-import json, sys
-from pathlib import Path
-from silo.config import TrainConfig
-from silo.testing.fakes import PointReachEnv, point_demos
-from silo.train import train
-cfg = TrainConfig.from_dict(json.loads(sys.argv[2]))
-try:
-    train(cfg, Path(sys.argv[1]), progress=False, env=PointReachEnv(),
-          train_demos=point_demos(5, 0), eval_demos=point_demos(3, 1))
-except KeyboardInterrupt as exc:
-    print(f"interrupted: {exc}", file=sys.stderr)
-    sys.exit(130)
-"""
+SCRIPT = FAKE_TRAIN_SCRIPT
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
