@@ -1,32 +1,22 @@
 """`learner_processes = 2` (the meta steps in a child process, `silo.meta_worker`): exactly the
 one-process numbers through updates, new episodes, checkpoints and resumes; clear errors for a
-malformed frame or a dead worker."""
+malformed frame or a dead worker. (A Ctrl-C to a run with a worker: `tests/test_resume.py`.)"""
 
 from __future__ import annotations
 
 import copy
-import dataclasses
 import io
-import json
-import os
-import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
 import torch
-from safetensors.torch import load_file
 
 from silo.agent import SiloAgent
 from silo.agents.meta import LearnedMeta
 from silo.checkpoint import load_checkpoint, save_checkpoint
 from silo.config import TrainConfig
 from silo.meta_worker import MetaWorkerError, full_state, read_frame, serve, write_frame
-from silo.testing.runs import FAKE_TRAIN_SCRIPT, add_random_episodes, train_on_fake
-
-ROOT = Path(__file__).resolve().parents[1]
+from silo.testing.runs import add_random_episodes
 
 OBS, ACT, T, W = 8, 2, 20, 5
 
@@ -192,58 +182,3 @@ def test_get_returns_the_state_and_eof_ends_the_worker_cleanly() -> None:
 def test_learner_processes_config_is_checked(fields: dict, message: str) -> None:
     with pytest.raises(ValueError, match=message):
         TrainConfig(**fields)
-
-
-TRAIN_CFG = TrainConfig(
-    meta="learned",
-    seed=3,
-    steps=10**7,  # never reached: the signal stops the run
-    updates_per_episode=5,
-    batch_size=32,
-    eval_every=400,
-    eval_num=3,
-    checkpoint_every=10**9,
-    warmup_episodes=4,
-    random_action_episodes=4,
-    learner_processes=2,
-)
-
-
-def _train(cfg: TrainConfig, out: Path, resume: bool = False) -> dict[str, torch.Tensor]:
-    train_on_fake(cfg, out, resume=resume)
-    return load_file(str(out / "checkpoint" / "weights.safetensors"))
-
-
-def test_ctrl_c_to_the_process_group_checkpoints_and_the_resumed_run_equals_one_process(tmp_path: Path) -> None:
-    """A Ctrl-C reaches the learner and its meta worker (one process group): the worker keeps
-    going, the learner checkpoints (pulling the worker's Adam state) and exits 130; resumed with
-    a new worker, the run ends with the weights of an unstopped one-process run."""
-    out = tmp_path / "stopped"
-    proc = subprocess.Popen(
-        [sys.executable, "-c", FAKE_TRAIN_SCRIPT, str(out), json.dumps(TRAIN_CFG.to_dict())],
-        cwd=ROOT,
-        stderr=subprocess.PIPE,
-        text=True,
-        start_new_session=True,  # its own group, as a terminal's foreground job
-    )
-    try:
-        deadline = time.monotonic() + 120
-        while not (out / "metrics.csv").exists():  # past the first evaluation (400 env steps)
-            assert proc.poll() is None, proc.communicate()[1]
-            assert time.monotonic() < deadline, "the run wrote no evaluation in 120 s"
-            time.sleep(0.1)
-        os.killpg(proc.pid, signal.SIGINT)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        proc.kill()
-    assert proc.returncode == 130, err
-    assert "MetaWorkerError" not in err
-    stopped_at = int(json.loads((out / "checkpoint" / "state.json").read_text())["env_steps"])
-    assert stopped_at >= 400
-
-    final = stopped_at + 300
-    b = _train(dataclasses.replace(TRAIN_CFG, steps=final), out, resume=True)
-    a = _train(dataclasses.replace(TRAIN_CFG, steps=final, learner_processes=1), tmp_path / "straight")
-    assert a.keys() == b.keys()
-    for k in a:
-        torch.testing.assert_close(a[k], b[k], rtol=0, atol=0, msg=k)

@@ -1,11 +1,12 @@
 """Checkpoint/resume equivalence: stopping and resuming gives the uninterrupted run's weights,
 also when the stop is a SIGTERM / Ctrl-C to a running `train` (it checkpoints at the episode's end
-and exits 130)."""
+and exits 130), with or without the meta worker of `learner_processes = 2`."""
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -81,17 +82,28 @@ def test_bad_config_value_names_the_field() -> None:
 
 
 SIGNAL_CFG = _cfg(10**7)  # the steps are never reached: the signal stops the run
-SCRIPT = FAKE_TRAIN_SCRIPT
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
-def test_signal_checkpoints_and_resume_matches_an_unstopped_run(tmp_path: Path, sig: signal.Signals) -> None:
+@pytest.mark.parametrize(
+    "sig,processes",
+    [(signal.SIGTERM, 1), (signal.SIGINT, 1), (signal.SIGINT, 2)],
+    ids=["sigterm", "sigint", "sigint-with-meta-worker"],
+)
+def test_signal_checkpoints_and_resume_matches_an_unstopped_run(
+    tmp_path: Path, sig: signal.Signals, processes: int
+) -> None:
+    """The signal goes to the run's whole process group, as a terminal's Ctrl-C does. With
+    `learner_processes = 2` it reaches the meta worker too, which keeps going while the learner
+    checkpoints (pulling the worker's Adam state); resumed with a new worker, the run ends with
+    the weights of an unstopped one-process run."""
     out = tmp_path / "stopped"
+    cfg = dataclasses.replace(SIGNAL_CFG, learner_processes=processes)
     proc = subprocess.Popen(
-        [sys.executable, "-c", SCRIPT, str(out), json.dumps(SIGNAL_CFG.to_dict())],
+        [sys.executable, "-c", FAKE_TRAIN_SCRIPT, str(out), json.dumps(cfg.to_dict())],
         cwd=ROOT,
         stderr=subprocess.PIPE,
         text=True,
+        start_new_session=True,  # its own group, as a terminal's foreground job
     )
     try:
         deadline = time.monotonic() + 120
@@ -99,20 +111,21 @@ def test_signal_checkpoints_and_resume_matches_an_unstopped_run(tmp_path: Path, 
             assert proc.poll() is None, proc.communicate()[1]
             assert time.monotonic() < deadline, "the run wrote no evaluation in 120 s"
             time.sleep(0.1)
-        proc.send_signal(sig)
+        os.killpg(proc.pid, sig)
         _, err = proc.communicate(timeout=60)
     finally:
         proc.kill()
     assert proc.returncode == 130, err
     assert "--resume" in err
+    assert "MetaWorkerError" not in err
     state = json.loads((out / "checkpoint" / "state.json").read_text())
     stopped_at = int(state["env_steps"])
     assert stopped_at >= 400
     assert not (out / "final_eval.json").exists()
 
     final = stopped_at + 300
-    _run(dataclasses.replace(SIGNAL_CFG, steps=final), out, resume=True)
-    _run(dataclasses.replace(SIGNAL_CFG, steps=final), tmp_path / "straight")
+    _run(dataclasses.replace(cfg, steps=final), out, resume=True)
+    _run(dataclasses.replace(SIGNAL_CFG, steps=final), tmp_path / "straight")  # one process
     a = load_file(str(tmp_path / "straight" / "checkpoint" / "weights.safetensors"))
     b = load_file(str(out / "checkpoint" / "weights.safetensors"))
     assert a.keys() == b.keys()
