@@ -16,6 +16,10 @@ from collections import OrderedDict
 from typing import Any
 
 import numpy as np
+
+import silo._robosuite  # noqa: F401  (first: it silences robosuite's import-time notices)
+
+# isort: split
 from robosuite.controllers import load_composite_controller_config
 from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
 from robosuite.models.arenas import TableArena
