@@ -1,0 +1,182 @@
+"""Write docs/runs.md, the per-run table, from the recorded runs in results/.
+
+    python scripts/runs_table.py [--check]
+
+Each recorded run folder (`results/runs/<task>/<name>/`, and the earlier task versions'
+`results/runs-*/<task>/<name>/`) holds its `config.json`, its held-out evaluation
+(`final_eval.json`, or `eval.json` for a checkpoint evaluated with `silo eval`) and `info.json`:
+the machine it ran on, the date it was recorded, the run folder it was copied from, the recorded
+run it was resumed from or warm-started from, how it stopped, its wall time and throughput,
+short factual notes, and the `silo train` command that re-creates it in one go. Every figure in
+the table comes from those files. `--check` exits 1 when docs/runs.md is not what the files give
+(`make docs` rewrites it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from pathlib import Path
+from typing import Any
+
+OUT = Path("docs/runs.md")
+GROUPS = {
+    "runs": "Current task versions",
+    "runs-pick-demos-v1": "Pick-and-place on demonstrations v1",
+    "runs-pick-v2": "silo/PickAndPlace-v2",
+    "runs-furniture-v1": "silo/FurnitureAssembly-v1",
+    "runs-env-v1": "Obstacle push env v1",
+    "runs-env-v0": "Obstacle push and Pick-and-place env v0",
+}
+TASK_ORDER = ("obstacle-push", "pick-and-place", "furniture-assembly", "obstacle-push-real")
+
+
+def load_run(folder: Path) -> dict[str, Any]:
+    """A run's config, evaluation and info, read from its recorded folder."""
+    evaluation = folder / "final_eval.json"
+    if not evaluation.is_file():
+        evaluation = folder / "eval.json"
+    return {
+        "name": folder.name,
+        "config": json.loads((folder / "config.json").read_text()),
+        "eval": json.loads(evaluation.read_text()),
+        "eval_file": evaluation.name,
+        "info": json.loads((folder / "info.json").read_text()),
+    }
+
+
+def host(machine: str) -> str:
+    """The short host label of an info.json `machine` string (`... (host E)` -> `E`)."""
+    found = re.search(r"\(host (\w+)", machine)
+    return found.group(1) if found else "?"
+
+
+def steps_k(steps: int) -> str:
+    """Env steps in thousands (`802K`) or millions (`1.2M`)."""
+    return f"{steps / 1e6:.2g}M" if steps >= 1_000_000 else f"{steps / 1000:.0f}K"
+
+
+def figure(run: dict[str, Any]) -> str:
+    """`success (coverage)` on the held-out demos, and the true-position check where there is one."""
+    e = run["eval"]
+    text = f"{e['success_rate']:.2f} ({e['coverage']:.3f})"
+    check = e.get("true_position_check")
+    if check:
+        text += f"; confirmed {check['success_rate']:.2f} ({check['coverage']:.3f})"
+    return text
+
+
+def what(run: dict[str, Any]) -> str:
+    """Meta, seed, window, embedding and runner of a run, from its config and name."""
+    c, name = run["config"], run["name"]
+    parts = [f"{c['meta']} s{c['seed']}", f"w={c.get('meta_window', 5)}"]
+    if c.get("embedding", "state") != "state":
+        parts.append("pos pred" + (" (refreshed)" if c.get("embedding_refresh_every") else ""))
+    if "-dist" in name:
+        parts.append("distributed " + name.split("-dist")[1].split("-")[0] + " actors")
+    return ", ".join(parts)
+
+
+def origin(info: dict[str, Any]) -> str:
+    if info.get("warm_started_from"):
+        return f"warm start from {info['warm_started_from']}"
+    if info.get("resumed_from"):
+        return f"resumed from {info['resumed_from']}"
+    return ""
+
+
+def table(runs: list[dict[str, Any]]) -> list[str]:
+    lines = [
+        "| run | meta, seed, window | env steps | success (coverage) | reach rate | frames / pick | host | recorded"
+        " | from |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for run in runs:
+        e, info = run["eval"], run["info"]
+        lines.append(
+            f"| {run['name']} | {what(run)} | {steps_k(int(info['env_steps']))} | {figure(run)} "
+            f"| {e['subgoal_reach_rate']:.3f} | {e.get('mean_skip', float('nan')):.2f} | {host(info['machine'])} "
+            f"| {info.get('recorded') or '-'} | {origin(info)} |"
+        )
+    return lines
+
+
+def details(runs: list[dict[str, Any]]) -> list[str]:
+    lines = []
+    for run in runs:
+        info = run["info"]
+        facts = [info[k] for k in ("time", "stopped") if info.get(k)]
+        facts += info.get("notes", [])
+        if info.get("released_as"):
+            facts.append(f"released as `{info['released_as']}`")
+        if info.get("run_folder"):
+            facts.append(f"run folder `{info['run_folder']}`")
+        if run["eval_file"] != "final_eval.json":
+            facts.append(f"figures from `{run['eval_file']}`")
+        lines.append(f"- **{run['name']}**: " + "; ".join(facts) + ("." if facts else "") + f" `{info['recreate']}`")
+    return lines
+
+
+def render(results: Path) -> str:
+    out = [
+        "# Recorded runs",
+        "",
+        "Generated by `python scripts/runs_table.py` (`make docs`) from each run's `config.json`,",
+        "`final_eval.json` (or `eval.json`) and `info.json` under `results/`; edit those, not this file.",
+        "Success (coverage) on the held-out demonstrations (100; 20 for the real twin); *confirmed*: where",
+        'the true block position agreed with a learned embedding\'s "reached". A run recorded at several',
+        "budgets appears once per cut; *from* names the cut it was resumed from or the run whose weights",
+        "it started from. Each run's line below the table gives its time, how it stopped, notes and the",
+        "`silo train` command that re-creates it in one go.",
+        "",
+    ]
+    all_runs: list[dict[str, Any]] = []
+    for group, title in GROUPS.items():
+        for task in TASK_ORDER:
+            folders = sorted(p.parent for p in (results / group / task).glob("*/info.json"))
+            runs = [load_run(f) for f in folders]
+            if not runs:
+                continue
+            runs.sort(key=lambda r: (r["config"]["meta"], r["config"].get("embedding", "state"), r["name"]))
+            all_runs += runs
+            out += [f"## {task}: {title.lower() if group != 'runs' else 'current version'}", ""]
+            out += table(runs) + [""] + details(runs) + [""]
+    machines = sorted({r["info"]["machine"] for r in all_runs}, key=host)
+    out += [
+        "## Hosts",
+        "",
+        "Each host is one machine; a run could be resumed only on the host that held its folder.",
+        "",
+    ]
+    out += [f"- **{host(m)}**: {describe(m)}" for m in machines] + [""]
+    return "\n".join(out)
+
+
+def describe(machine: str) -> str:
+    """An info.json `machine` string without its host label: `2-core AMD EPYC VM, no GPU; ...`."""
+    kind, _, rest = machine.partition(" (host ")
+    extra = rest.rstrip(")").partition(": ")[2]
+    return f"{kind}; {extra}" if extra else kind
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--results", default="results", type=Path)
+    parser.add_argument("--out", default=OUT, type=Path)
+    parser.add_argument("--check", action="store_true", help="exit 1 if --out differs from what the files give")
+    args = parser.parse_args()
+    text = render(args.results)
+    if args.check:
+        if not args.out.is_file() or args.out.read_text() != text:
+            print(f"{args.out} is out of date: run python scripts/runs_table.py", file=sys.stderr)
+            return 1
+        return 0
+    args.out.write_text(text)
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
