@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import sys
 from collections import defaultdict
 from pathlib import Path
 from typing import Any
@@ -62,29 +63,126 @@ def load_runs(root: Path) -> dict[tuple[str, str], list[dict]]:
     return runs
 
 
-def table(runs: dict[tuple[str, str], list[dict]]) -> str:
-    head = "| | " + " | ".join(f"{t} (ours) | {t} (paper)" for t in TASKS) + " |"
+TABLE1: dict[tuple[str, str], tuple[str, ...]] = {
+    ("obstacle-push", "sequential"): ("sequential-s0", "sequential-s1", "sequential-s2"),
+    ("obstacle-push", "random-skip"): ("random-skip-s0", "random-skip-s1", "random-skip-s2"),
+    ("obstacle-push", "learned"): (
+        "learned-w7-s0-dist2-warm578k-452k",
+        "learned-w7-s1-dist2-warm575k-404k",
+        "learned-w7-s2-dist2-802k",
+    ),
+    ("pick-and-place", "sequential"): ("sequential-s0", "sequential-s1", "sequential-s2"),
+    ("pick-and-place", "random-skip"): ("random-skip-s0", "random-skip-s1", "random-skip-s2"),
+    ("pick-and-place", "learned"): ("learned-s0-50k", "learned-s1", "learned-s2"),
+    ("pick-and-place", "pos-pred"): (
+        "learned-pospredref-s0-60k",
+        "learned-pospredref-s1-60k",
+        "learned-pospredref-s2-60k",
+    ),
+    ("furniture-assembly", "sequential"): ("sequential-s0",),
+    ("furniture-assembly", "random-skip"): ("random-skip-s0",),
+    ("furniture-assembly", "learned"): ("learned-s0", "learned-s1-400k", "learned-s2-400k"),
+    ("obstacle-push-real", "sequential"): ("sequential-s0", "sequential-s1"),
+    ("obstacle-push-real", "random-skip"): ("random-skip-s0", "random-skip-s1"),
+    ("obstacle-push-real", "learned"): ("learned-w10-s3-dist2-400k",),
+}
+"""The recorded runs (`results/runs/<task>/<name>/`) of each Table 1 cell: each seed's latest cut."""
+ROWS = (*METAS, ("pos-pred", "Meta policy, pos pred"))
+TASK_TITLES = {
+    "obstacle-push": "Obstacle push",
+    "pick-and-place": "Pick-and-place",
+    "furniture-assembly": "Furniture assembly",
+    "obstacle-push-real": "Real twin",
+}
+PAPER_TEXT = {
+    ("pick-and-place", "pos-pred"): "comparable to state (Fig. 5)",
+    ("obstacle-push-real", "sequential"): "N/A",
+}
+MARK = ("<!-- table1 -->", "<!-- /table1 -->")
+
+
+def run_record(root: Path, task: str, name: str) -> dict[str, Any]:
+    """A recorded run's config, held-out evaluation, info and total env steps (a warm start's
+    steps plus those of the run its weights came from)."""
+    folder = root / task / name
+    info = json.loads((folder / "info.json").read_text())
+    steps = int(info["env_steps"])
+    if info.get("warm_started_from"):
+        steps += int(json.loads((root / task / info["warm_started_from"] / "info.json").read_text())["env_steps"])
+    return {
+        "name": name,
+        "cfg": json.loads((folder / "config.json").read_text()),
+        "final": json.loads((folder / "final_eval.json").read_text()),
+        "info": info,
+        "total_steps": steps,
+    }
+
+
+def budget(steps: list[int]) -> str:
+    """`30K`, `30-50K`, `0.4-0.56M`: the env-step budget of a cell's runs, to 2 significant digits."""
+    lo, hi = min(steps), max(steps)
+    if hi >= 1_000_000 or (hi >= 400_000 and hi != lo):
+        a, b = (f"{v / 1e6:.2g}" + ("" if "." in f"{v / 1e6:.2g}" else ".0") for v in (lo, hi))
+        return f"{a}M" if a == b else f"{a}-{b}M"
+    a, b = f"{lo / 1000:.0f}", f"{hi / 1000:.0f}"
+    return f"{a}K" if a == b else f"{a}-{b}K"
+
+
+def cell(runs: list[dict[str, Any]]) -> str:
+    s = np.mean([r["final"]["success_rate"] for r in runs])
+    c = np.mean([r["final"]["coverage"] for r in runs])
+    seeds = f"{len(runs)} seed" + ("s" if len(runs) > 1 else "")
+    return f"{s:.2f} ({c:.2f}), {seeds}, {budget([r['total_steps'] for r in runs])}"
+
+
+def recreate_lines(runs: list[dict[str, Any]]) -> list[str]:
+    """The cell's re-create commands: one `for s in ...` loop when the runs differ only in seed."""
+    import re
+
+    commands = [r["info"]["recreate"] for r in runs]
+    seeds = [str(r["cfg"]["seed"]) for r in runs]
+    generic = [
+        re.sub(rf"--seed {s}\b", "--seed $s", re.sub(rf"-s{s}\b", "-s$s", c))
+        for c, s in zip(commands, seeds, strict=True)
+    ]
+    if len(runs) > 1 and len(set(generic)) == 1:
+        return [f"for s in {' '.join(seeds)}; do {generic[0]}; done"]
+    return commands
+
+
+def table(root: Path) -> str:
+    head = "| | " + " | ".join(f"{TASK_TITLES[t]} | (paper)" for t in TASKS) + " |"
     lines = [head, "|---" * (1 + 2 * len(TASKS)) + "|"]
-    for meta, label in METAS:
+    commands = [
+        "",
+        "Re-create each row (`make data` first; each run's own command is in its info.json):",
+        "",
+        "```bash",
+    ]
+    for meta, label in ROWS:
         cells = [label]
+        commands.append(f"# {label}")
         for task in TASKS:
-            rs = runs.get((task, meta), [])
-            by_budget: dict[int, list[dict]] = defaultdict(list)
-            for r in rs:  # runs of different lengths are reported apart, never averaged together
-                by_budget[int(round(float(r["rows"][-1]["env_steps"]), -3))].append(r)
-            parts = []
-            for budget in sorted(by_budget, reverse=True):
-                group = by_budget[budget]
-                s = [r["final"]["success_rate"] for r in group]
-                c = [r["final"]["coverage"] for r in group]
-                seeds = ",".join(str(r["cfg"]["seed"]) for r in group)
-                spread = f" [{min(s):.2f}-{max(s):.2f}]" if len(group) > 1 else ""
-                parts.append(f"{np.mean(s):.2f} ({np.mean(c):.3f}) {budget // 1000}K s{seeds}{spread}")
-            cells.append("; ".join(parts) if parts else "not run")
+            names = TABLE1.get((task, meta))
+            runs = [run_record(root, task, n) for n in names] if names else []
+            cells.append(cell(runs) if runs else "-")
             p = PAPER.get((task, meta))
-            cells.append(f"{p[0]:.2f} ({p[1]:.3f})" if p else "N/A")
+            cells.append(PAPER_TEXT.get((task, meta)) or (f"{p[0]:.2f} ({p[1]:.3f})" if p else "-"))
+            commands += recreate_lines(runs)
         lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    return "\n".join(lines + commands + ["```"])
+
+
+def write_table(root: Path, doc: Path, check: bool) -> bool:
+    """Put `table(root)` between the markers of `doc`; with `check`, only say whether it is there."""
+    text = doc.read_text()
+    head, rest = text.split(MARK[0] + "\n", 1)
+    _, tail = rest.split(MARK[1], 1)
+    new = f"{head}{MARK[0]}\n{table(root)}\n{MARK[1]}{tail}"
+    if check:
+        return new == text
+    doc.write_text(new)
+    return True
 
 
 def curves(runs: dict[tuple[str, str], list[dict]], out: Path) -> list[str]:
@@ -242,29 +340,37 @@ def trajectories(checkpoint: Path, demos: str, out: Path, num: int = 8) -> str:
     axes.flat[0].legend(fontsize=6, loc="lower left")
     fig.suptitle(f"{result['task']}: held-out demonstrations (x, y in m)")
     fig.tight_layout()
-    name = f"trajectories-{result['task']}.png"
+    name = f"trajectories-{checkpoint.name}.png"
     fig.savefig(out / name, dpi=110)
     plt.close(fig)
     return name
 
 
-def main() -> None:
+def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", default="results/runs")
     parser.add_argument("--docs", default="docs")
-    parser.add_argument("--trajectories", action="store_true")
+    parser.add_argument("--check", action="store_true", help="exit 1 if docs/results.md's Table 1 is out of date")
+    parser.add_argument("--figures", action="store_true", help="also redraw the curves from the runs' metrics.csv")
+    parser.add_argument("--trajectories", default=None, help="an Obstacle push checkpoint: draw its Fig. 8")
     args = parser.parse_args()
-    runs = load_runs(Path(args.runs))
-    docs = Path(args.docs)
-    (docs / "img").mkdir(parents=True, exist_ok=True)
-    print(table(runs))
-    figs = curves(runs, docs / "img") + dist_vs_local(Path(args.runs), docs / "img")
-    figs += distributed_curves(Path(args.runs), docs / "img")
-    if args.trajectories and Path("results/obstacle-push/config.json").is_file():
-        figs.append(trajectories(Path("results/obstacle-push"), "data/obstacle-push-test.h5", docs / "img"))
-    (docs / "results_table.md").write_text(table(runs) + "\n")  # pasted into docs/results.md
-    print("figures:", ", ".join(figs))
+    root, docs = Path(args.runs), Path(args.docs)
+    if args.check:
+        if not write_table(root, docs / "results.md", check=True):
+            print("docs/results.md's Table 1 is out of date: run python scripts/make_results.py", file=sys.stderr)
+            return 1
+        return 0
+    write_table(root, docs / "results.md", check=False)
+    print("wrote Table 1 into", docs / "results.md")
+    if args.figures or args.trajectories:
+        (docs / "img").mkdir(parents=True, exist_ok=True)
+        figs = curves(load_runs(root), docs / "img") + dist_vs_local(root, docs / "img")
+        figs += distributed_curves(root, docs / "img")
+        if args.trajectories:
+            figs.append(trajectories(Path(args.trajectories), "data/obstacle-push-test.h5", docs / "img"))
+        print("figures:", ", ".join(figs))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
