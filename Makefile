@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: setup system-deps test lint demo demo-distributed data bench clean
+.PHONY: setup system-deps test lint demo demo-distributed data bench docs clean
 
 setup: system-deps $(STAMP)
 	$(BIN)/python scripts/gen_proto.py
@@ -28,6 +28,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install -q -e '.[dev]'
 	touch $(STAMP)
 
+# The full train and test splits of every task (`make demo` makes only what it shows).
 data: setup
 	$(BIN)/silo demos generate --task obstacle-push --split train --out data/obstacle-push-train.h5
 	$(BIN)/silo demos generate --task obstacle-push --split test --out data/obstacle-push-test.h5
@@ -38,6 +39,7 @@ data: setup
 	$(BIN)/silo demos generate --task obstacle-push-real --split train --out data/obstacle-push-real-train.h5
 	$(BIN)/silo demos generate --task obstacle-push-real --split test --out data/obstacle-push-real-test.h5
 
+# The released policies on the first held-out demonstrations, then a short distributed run.
 demo: setup
 	$(BIN)/python -m silo.demo_main
 
@@ -61,6 +63,13 @@ bench: setup
 	$(BIN)/python bench/grpc_latency.py
 	$(BIN)/python bench/replay_insert.py
 	$(BIN)/python bench/distributed_speed.py
+
+# The generated docs: docs/runs.md (results/**/info.json), docs/performance.md (bench/results),
+# Table 1 in docs/results.md (results/runs). `make bench` refreshes bench/results first.
+docs: setup
+	$(BIN)/python scripts/runs_table.py
+	$(BIN)/python scripts/perf_table.py
+	$(BIN)/python scripts/make_results.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -338,7 +338,7 @@ def test_scripted_push_goes_around_the_obstacle_to_the_goal(env: Any, goal: tupl
 def test_scripted_push_reaches_held_out_demos_final_frames(env: Any, splits: dict[str, list[Any]]) -> None:
     """The held-out demonstrations' goals are within the twin's 30 steps: the scripted pusher,
     from the evaluation's start seeds, reaches the final frame of at least 4 of the first 6
-    (5 when measured; 19 of all 20, `scripts/twin_scripted_pusher.py`)."""
+    (5 when measured; 19 of all 20, `results/analysis/twin_scripted_pusher-final.json`)."""
     reached = 0
     for i, demo in enumerate(splits["test"][:6]):
         obs, _ = env.reset(seed=EVAL_SEED_BASE + i)

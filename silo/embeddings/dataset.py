@@ -210,7 +210,7 @@ def collect(
     `carry` (Pick-and-place only, in [0, 1]) is the fraction of rollouts that are *carries*: the
     gripper closes on the block it starts around and keeps it closed at every waypoint, and no
     frame of the rollout is placed, so they show the block really held and lifted in the
-    fingers -- what a policy meets in the loop (`scripts/predictor_in_rollouts.py`). With
+    fingers -- what a policy meets in the loop (docs/analysis.md). With
     `carry=0` (the default) the frames are those of earlier releases for the same seed.
     """
     if task not in BLOCK_REGIONS:

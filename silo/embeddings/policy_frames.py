@@ -2,7 +2,7 @@
 
 `silo embeddings collect` places blocks wherever the sub-goal check *could* meet them; a policy
 in the loop meets a narrower and different set (on Pick-and-place: the block resting where the
-gripper closes on it, then held and lifted in the fingers; see `scripts/predictor_in_rollouts.py`).
+gripper closes on it, then held and lifted in the fingers; see docs/analysis.md).
 `collect_from_policies` renders that set: it runs Algorithm 1's rollout (`silo.rollout.rollout`)
 of one or more trained checkpoints over demonstrations, *exploring* as in training (the
 low-level policy's actions sampled, the learned meta epsilon-greedy with `meta_epsilon`), with

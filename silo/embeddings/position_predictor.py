@@ -331,7 +331,7 @@ def _check_init(
     `labels_sha256` is `_labels_sha256(frames)`; `sizes` the split's (train, held-out) frame counts.
     """
     m = init.metrics
-    init_holdout = m.get("holdout", 0.2)  # predictors made before session 14 used the default
+    init_holdout = m.get("holdout", 0.2)  # older predictors' metrics.json omit it: the default
     problems = []
     if init.task != frames.task:
         problems.append(f"task {init.task!r} vs the data's {frames.task!r}")
@@ -341,7 +341,7 @@ def _check_init(
         problems.append(f"image size {init.model.size} vs the data's {frames.images.shape[1]}")
     if m.get("seed") != seed or init_holdout != holdout:
         problems.append(f"split seed/holdout {m.get('seed')}/{init_holdout} vs {seed}/{holdout}")
-    if m.get("labels_sha256", labels_sha256) != labels_sha256:  # absent before session 14: sizes only
+    if m.get("labels_sha256", labels_sha256) != labels_sha256:  # older predictors lack it: sizes only
         problems.append("it was trained on other frames (labels_sha256 differs)")
     if (m.get("num_train"), m.get("num_heldout")) != sizes:
         problems.append(f"train/held-out sizes {m.get('num_train')}/{m.get('num_heldout')} vs {sizes[0]}/{sizes[1]}")

@@ -3,7 +3,7 @@
 A predictor trained once on a fixed set of frames (the paper's recipe) is a *learned reward*
 for the low-level policy: sub-goal checks and HER rewards are made on its predictions, so a
 policy that drifts into block poses the predictor misreads as "reached" is paid for them
-(measured in session 18: resting blocks read 21-31 mm off). `PredictorRefresher` closes that
+(measured on Pick-and-place: resting blocks read 21-31 mm off, docs/analysis.md). `PredictorRefresher` closes that
 loop the way DAgger does for a policy: the embedding wrapper records every training episode's
 frames with the simulator's true block xyz, and every `embedding_refresh_every` env steps the
 predictor takes `embedding_refresh_samples / embedding_refresh_batch` Adam steps on frames drawn

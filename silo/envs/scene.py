@@ -49,7 +49,7 @@ OBSTACLE_SOLREF = (0.004, 1.0)
 OBSTACLE_SOLIMP = (0.99, 0.999, 0.001)
 """Stiff contacts for the obstacle (its geoms take priority in every pair it is in): with MuJoCo's
 soft defaults the arm squeezed the block up to 2.8 cm into the obstacle; with these it stops
-within about 0.3 mm of the face (measured by `silo.envs.real_twin`'s engineer)."""
+within about 0.3 mm of the face."""
 
 
 def osc_position_config(robot: str, kp: float = 300.0, orientation: bool = False) -> dict[str, Any]:

@@ -1,15 +1,15 @@
 """A scripted closed-loop pusher for the real-robot twin (`silo/ObstaclePushReal-v1`).
 
-Shows the twin is solvable in its 30 steps (used by `tests/test_real_twin.py` and
-`scripts/twin_scripted_pusher.py`). `TwinPusher` pursues the block along `plan_push`'s legs:
-out at `DIAGONAL_RAD` to a pass line `PASS_Y_M` off the obstacle's centre line on the goal's
-side, along it past the obstacle (unless the goal lies beyond the line), then to the goal. The
+Shows the twin is solvable in its 30 steps (used by `tests/test_real_twin.py`). `TwinPusher`
+pursues the block along `plan_push`'s legs: out at `DIAGONAL_RAD` to a pass line `PASS_Y_M` off
+the obstacle's centre line on the goal's side, along it past the obstacle (unless the goal lies
+beyond the line), then to the goal. The
 gripper is held square behind the block to the push direction, turned to face it (within the
 twin's 30-degree limit), lines up when it is off the line and goes round the block when it is
 beside or ahead of it. It reads only the twin's 7-d observation (block xy, sin, cos of its yaw,
 gripper xy, gripper yaw) and returns (dx, dy, dtheta) in [-1, 1]. Metres and radians throughout.
 
-Measured (session 20, `scripts/twin_scripted_pusher.py`, the evaluation's start seeds): the final
+Measured (the evaluation's start seeds; `results/analysis/twin_scripted_pusher-final.json`): the final
 frame of 19 of the 20 held-out demonstrations reached within 2.5 cm, in 17-27 steps (mean 22.6).
 """
 
