@@ -250,7 +250,7 @@ def _finish_success_coverage(
 
 
 def dist_vs_local(root: Path, out: Path) -> list[str]:
-    """Issue 4 (e): for each distributed run `<meta>-s<seed>-distN`, its held-out success and
+    """For each distributed run `<meta>-s<seed>-distN`, its held-out success and
     coverage curves against env steps beside the local run `<meta>-s<seed>` of the same config."""
     written = []
     for final in sorted(root.glob("*/*-dist*/final_eval.json")):
