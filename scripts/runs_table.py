@@ -141,7 +141,7 @@ def render(results: Path) -> str:
                 continue
             runs.sort(key=lambda r: (r["config"]["meta"], r["config"].get("embedding", "state"), r["name"]))
             all_runs += runs
-            out += [f"## {task}: {title.lower() if group != 'runs' else 'current version'}", ""]
+            out += [f"## {task}" if group == "runs" else f"## {task}: {title} (`results/{group}/`)", ""]
             out += table(runs) + [""] + details(runs) + [""]
     machines = sorted({r["info"]["machine"] for r in all_runs}, key=host)
     out += [
