@@ -98,6 +98,14 @@ def save_release(agent: SiloAgent, final: Path, info: dict[str, Any]) -> None:
     _write_dir(final, write)
 
 
+def resolve_checkpoint(path: Path) -> Path:
+    """The checkpoint folder `path` names: a run folder's `checkpoint/` (when it holds one), else
+    `path` itself (a checkpoint or a release folder). Checks nothing else: `read_config` does."""
+    if (path / "checkpoint" / CONFIG).is_file():
+        return path / "checkpoint"
+    return path
+
+
 def read_config(path: Path) -> TrainConfig:
     cfg_path = path / CONFIG
     if not cfg_path.is_file():

@@ -1,4 +1,7 @@
-"""The `silo` command line: `silo demos ...`, `silo embeddings ...`, `silo train ...`, `silo eval ...`.
+"""The library's command line: `silo demos ...`, `silo embeddings ...`, `silo train ...`, `silo eval ...`.
+
+`python -m silo` runs it; the `silo` console script (`services.cli`) is this parser with
+`silo train --distributed` added, which needs the services.
 
 Errors a user can fix (a bad file, a bad config value) print `error: ...` and exit 2, with no
 traceback.
@@ -7,63 +10,22 @@ traceback.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from silo.config import TrainConfig, field_help, for_resume, given_fields
-
-
-def _add_config_flags(parser: argparse.ArgumentParser) -> None:
-    helps = field_help()
-    for f in dataclasses.fields(TrainConfig):
-        default = getattr(TrainConfig(), f.name)
-        flag = "--" + f.name.replace("_", "-")
-        parser.add_argument(
-            flag, type=type(default), default=None, help=f"{helps.get(f.name, '')} (default: {default})"
-        )
-
-
-def _config_from_args(args: argparse.Namespace) -> TrainConfig:
-    values = given_fields(args)
-    task = values.get("task", TrainConfig.task)
-    values.setdefault("train_demos", f"data/{task}-train.h5")
-    values.setdefault("eval_demos", f"data/{task}-test.h5")
-    return TrainConfig(**values)
-
-
-def _train_config(args: argparse.Namespace) -> TrainConfig:
-    """The flags' config; with --resume the checkpoint's in --out, with the flags of
-    `RESUME_FIELDS` (--steps, --torch-threads, --learner-threads, --learner-processes) on top."""
-    if args.resume:
-        from silo.checkpoint import read_config
-
-        return for_resume(read_config(Path(args.out) / "checkpoint"), given_fields(args))
-    return _config_from_args(args)
+from silo.flags import add_config_flags, print_result, train_config
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    if getattr(args, "distributed", False):
-        return _cmd_train_distributed(args)
+    """`silo train ...`: the local, single-process runner (`silo.train`)."""
     from silo.train import train
 
-    out = Path(args.out)
-    cfg = _train_config(args)
-    result = train(cfg, out, resume=args.resume, progress=not args.no_progress)
-    print(json.dumps({k: result[k] for k in ("success_rate", "coverage", "subgoal_reach_rate", "num_demos")}))
-    return 0
-
-
-def _cmd_train_distributed(args: argparse.Namespace) -> int:
-    """`silo train --distributed ...`: the same run on Redis + Ray actors (`services.train`)."""
-    from services.train import config_from_args, options_from_args, run_distributed, sigterm_as_interrupt
-
-    sigterm_as_interrupt()
-    result = run_distributed(config_from_args(args), Path(args.out), options_from_args(args), resume=args.resume)
-    print(json.dumps({k: result[k] for k in ("success_rate", "coverage", "subgoal_reach_rate", "num_demos")}))
+    result = train(train_config(args), Path(args.out), resume=args.resume, progress=not args.no_progress)
+    print_result(result)
     return 0
 
 
@@ -95,7 +57,11 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(
+    train_extras: Callable[[argparse.ArgumentParser], None] | None = None,
+) -> argparse.ArgumentParser:
+    """The parser of every subcommand; `train_extras(train_parser)` adds flags (and may set
+    `func`) to `silo train`: the `silo` console script adds `--distributed` (`services.cli`)."""
     from silo.demos.cli import add_demos_subparser
     from silo.embeddings.cli import add_embeddings_subparser
 
@@ -105,19 +71,13 @@ def build_parser() -> argparse.ArgumentParser:
     add_embeddings_subparser(sub)
 
     train_p = sub.add_parser("train", help="train SILO in one process")
-    _add_config_flags(train_p)
+    add_config_flags(train_p)
     train_p.add_argument("--out", required=True, help="run folder (metrics, TensorBoard, checkpoints)")
     train_p.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
     train_p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    train_p.add_argument(
-        "--distributed", action="store_true", help="train with Redis + Ray rollout actors (services.train)"
-    )
-    train_p.add_argument("--actors", type=int, default=2, help="--distributed: rollout actors (default: 2)")
-    train_p.add_argument("--metrics-port", type=int, default=9100, help="--distributed: learner's Prometheus port")
-    train_p.add_argument("--grpc-port", type=int, default=50051, help="--distributed: learner's weight service port")
-    train_p.add_argument("--redis-url", default=None, help="--distributed: replay Redis (default: a local one)")
-    train_p.add_argument("--ray-address", default=None, help="--distributed: Ray cluster (default: a local Ray)")
     train_p.set_defaults(func=cmd_train)
+    if train_extras is not None:
+        train_extras(train_p)
 
     eval_p = sub.add_parser("eval", help="evaluate a checkpoint on held-out demonstrations")
     eval_p.add_argument("--checkpoint", required=True, help="a run's checkpoint folder or a release folder")
@@ -136,13 +96,14 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, parser: argparse.ArgumentParser | None = None) -> int:
+    """Run the command `argv` (default: sys.argv) parsed by `parser` (default: `build_parser()`);
+    returns the exit code (2 with a one-line `error:` for what the user can fix, 130 on Ctrl-C)."""
     # Frames (the position-predictor embedding, `silo embeddings collect`) are rendered offscreen;
     # headless machines have no display for MuJoCo's default GLFW backend. The commands import
     # mujoco lazily, so this takes effect unless the caller chose a backend (MUJOCO_GL=osmesa ...).
     os.environ.setdefault("MUJOCO_GL", "egl")
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    args = (parser or build_parser()).parse_args(argv)
     try:
         code: Any = args.func(args)
     except (ValueError, FileNotFoundError, FileExistsError, OSError) as exc:

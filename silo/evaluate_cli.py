@@ -9,7 +9,7 @@ from typing import Any
 import torch
 
 from silo.agent import SiloAgent
-from silo.checkpoint import EMBEDDING_DIR, load_weights, read_config
+from silo.checkpoint import EMBEDDING_DIR, load_weights, read_config, resolve_checkpoint
 from silo.config import TrainConfig
 from silo.demos.format import frames_digest, load_demos
 from silo.embeddings import wrap_env
@@ -18,18 +18,11 @@ from silo.evaluate import evaluate
 from silo.subgoals import demo_subgoals
 
 
-def _resolve(path: Path) -> Path:
-    """Accept a run folder (with checkpoint/), a checkpoint folder or a release folder."""
-    if (path / "checkpoint" / "config.json").is_file():
-        return path / "checkpoint"
-    return path
-
-
 def checkpoint_config(checkpoint: Path, meta_window: int | None = None) -> tuple[Path, TrainConfig]:
     """The resolved checkpoint folder and its config; `meta_window` (frames, 1-50, validated by the
     config) replaces the window the meta picks from (Eq. 1): Q(o_t, o_g) does not depend on it, so
     a policy trained with one window can be checked with another."""
-    path = _resolve(checkpoint)
+    path = resolve_checkpoint(checkpoint)
     cfg = read_config(path)
     if meta_window is not None:
         cfg = dataclasses.replace(cfg, meta_window=meta_window)

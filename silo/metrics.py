@@ -3,9 +3,9 @@
 Runners write namespaced scalars (`"rollout/env_steps"`, `"learner/q_loss"`) to a
 `MetricsWriter`; where they go is the writer's business (the KVWriter idea of SB3/CleanRL):
 
-    writer = MultiWriter(TensorBoardWriter(run / "tb"), prom := PrometheusWriter())
+    tb, prom = TensorBoardWriter(run / "tb"), PrometheusWriter()
     port = serve_metrics(prom.registry, port=9100)
-    writer.scalars(step, {"rollout/env_steps_total": env_steps, "learner/q_loss": loss})
+    prom.scalars(step, {"rollout/env_steps_total": env_steps, "learner/q_loss": loss})
     with prom.timer("actor/env_step_seconds"):
         env.step(action)
 
@@ -194,29 +194,6 @@ class PrometheusWriter:
 
     def close(self) -> None:
         """Nothing to flush (metrics are pulled); kept for the protocol."""
-
-
-class MultiWriter:
-    """Fans every call out to `writers`; if some raise, the rest still run and the first error is re-raised."""
-
-    def __init__(self, *writers: MetricsWriter) -> None:
-        self.writers = list(writers)
-
-    def _each(self, fn_name: str, *args: Any) -> None:
-        error: BaseException | None = None
-        for w in self.writers:
-            try:
-                getattr(w, fn_name)(*args)
-            except Exception as exc:
-                error = error or exc
-        if error is not None:
-            raise error
-
-    def scalars(self, step: int, values: Mapping[str, float]) -> None:
-        self._each("scalars", step, values)
-
-    def close(self) -> None:
-        self._each("close")
 
 
 _SERVERS: dict[int, Any] = {}

@@ -14,7 +14,6 @@ evaluation, aborts at once (the last checkpoint stays).
 
 from __future__ import annotations
 
-import csv
 import json
 import signal
 import sys
@@ -36,20 +35,11 @@ from silo.config import TrainConfig
 from silo.embeddings import wrap_env
 from silo.envs import make_task
 from silo.evaluate import evaluate
+from silo.metrics_csv import EVAL_FIGURES, append_row, eval_row, train_figures
 from silo.rollout import rollout
 
 if TYPE_CHECKING:
     from silo.embeddings.refresh import PredictorRefresher
-
-
-def append_csv_row(path: Path, values: dict[str, Any]) -> None:
-    """Append one row to the CSV file `path`, writing the header first if the file is new."""
-    new = not path.exists()
-    with path.open("a", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(values))
-        if new:
-            w.writeheader()
-        w.writerow(values)
 
 
 class MetricsLog:
@@ -66,7 +56,7 @@ class MetricsLog:
             self.tb.add_scalar(k, v, step)
 
     def row(self, values: dict[str, Any]) -> None:
-        append_csv_row(self.csv_path, values)
+        append_row(self.csv_path, values)
 
     def close(self) -> None:
         self.tb.close()
@@ -126,9 +116,7 @@ def _refresher(cfg: TrainConfig, env: Any) -> PredictorRefresher | None:
 
 def _log_refresh(out: Path, log: MetricsLog, env_steps: int, stats: dict[str, float]) -> None:
     """One row of `embedding_refresh.csv` and `embedding/...` TensorBoard scalars per refresh."""
-    append_csv_row(
-        out / "embedding_refresh.csv", {"env_steps": env_steps, **{k: round(v, 5) for k, v in stats.items()}}
-    )
+    append_row(out / "embedding_refresh.csv", {"env_steps": env_steps, **{k: round(v, 5) for k, v in stats.items()}})
     log.scalars(env_steps, {f"embedding/{k}": float(v) for k, v in stats.items()})
 
 
@@ -192,25 +180,15 @@ def train(
             seed=cfg.seed,
         )
         rate = (agent.env_steps - start_steps) / max(time.monotonic() - start, 1e-9)
-        row = {
+        counters = {
             "env_steps": agent.env_steps,
             "episodes": agent.episodes,
             "updates": agent.updates,
             "wall_s": round(time.monotonic() - start, 1),
             "steps_per_s": round(rate, 1),
-            "success_rate": result["success_rate"],
-            "coverage": result["coverage"],
-            "subgoal_reach_rate": result["subgoal_reach_rate"],
-            "mean_skip": result["mean_skip"],
-            "train_subgoal_success": float(np.mean([r[1] / max(r[0], 1) for r in recent])) if recent else 0.0,
-            "train_success": float(np.mean([r[2] for r in recent])) if recent else 0.0,
-            **{k: round(v, 5) for k, v in stats.items()},
         }
-        log.row(row)
-        log.scalars(
-            agent.env_steps,
-            {f"eval/{k}": float(v) for k, v in row.items() if k.startswith(("succ", "cov", "sub", "mean"))},
-        )
+        log.row(eval_row(counters, result, train_figures(recent), stats))
+        log.scalars(agent.env_steps, {f"eval/{k}": float(result[k]) for k in EVAL_FIGURES})
         return result
 
     with _StopRequest() as stop:  # a signal ends the loop at an episode boundary

@@ -17,7 +17,9 @@ from silo.demos.format import frames_digest, load_demos
 
 
 def silo(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "silo", *args], capture_output=True, text=True, cwd=cwd, timeout=600)
+    """The `silo` console script (`services.cli`, which adds `train --distributed` to `silo.cli`)."""
+    cmd = [sys.executable, "-m", "services.cli", *args]
+    return subprocess.run(cmd, capture_output=True, text=True, cwd=cwd, timeout=600)
 
 
 @pytest.fixture(scope="module")

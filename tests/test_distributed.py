@@ -779,14 +779,11 @@ def test_ray_job_stop_then_resubmit_with_auto_resume(tmp_path: Path) -> None:
 
 
 def test_cli_distributed_flags_parse() -> None:
-    from silo.cli import build_parser
+    from services.cli import build_parser
 
-    try:
-        args = build_parser().parse_args(["train", "--out", "x", "--distributed", "--actors", "3", "--grpc-port", "0"])
-    except ModuleNotFoundError as exc:  # silo.demos.cli may not exist yet in this checkout
-        pytest.skip(f"silo CLI not importable: {exc}")
+    args = build_parser().parse_args(["train", "--out", "x", "--distributed", "--actors", "3", "--grpc-port", "0"])
     assert args.distributed and args.actors == 3 and args.grpc_port == 0 and args.metrics_port == 9100
-    from services.train import options_from_args
+    from services.driver.options import options_from_args
 
     opts = options_from_args(args)
     assert opts.actors == 3 and opts.redis_url is None and opts.ray_address is None
@@ -818,20 +815,15 @@ def test_learner_summary_rates_count_this_process_only() -> None:
     reports 0.0 rates, not the whole run's steps over no time; one that did counts its own steps."""
     from types import SimpleNamespace
 
-    from services.learner import Learner
+    from services.learner.reporting import Throughput, summary
 
-    learner = Learner.__new__(Learner)  # the summary's arithmetic only: no env, Redis or servers
-    learner.agent = SimpleNamespace(env_steps=578_439, episodes=13_877, updates=692_900)
-    learner.start, learner.resumed, learner.redis_errors = time.monotonic(), True, 0
-    learner.publisher = SimpleNamespace(version=7)
-    learner.mirror = SimpleNamespace(counters=lambda: {})
-    learner._first_episode_t, learner._first_episode_steps, learner._first_episode_updates = None, 0, 0
-    idle = learner._summary()
+    counts = SimpleNamespace(env_steps=578_439, episodes=13_877, updates=692_900)
+    clock = Throughput(start=time.monotonic(), start_steps=578_439, resumed=True)
+    idle = summary(counts, clock, time.monotonic(), weights_version=7, redis_errors=0, mirror={})
     assert (idle["env_steps_per_s"], idle["updates_per_s"], idle["train_wall_s"]) == (0.0, 0.0, 0.0)
     assert idle["env_steps"] == 578_439
-    learner._first_episode_t = time.monotonic() - 10.0
-    learner._first_episode_steps, learner._first_episode_updates = 578_439 - 1_000, 692_900 - 1_200
-    busy = learner._summary()
+    clock.note_episode(time.monotonic() - 10.0, 578_439 - 1_000, 692_900 - 1_200)
+    busy = summary(counts, clock, time.monotonic(), weights_version=7, redis_errors=0, mirror={})
     assert 90.0 < busy["env_steps_per_s"] <= 100.0 and 108.0 < busy["updates_per_s"] <= 120.0
 
 
@@ -842,21 +834,25 @@ def test_metrics_rows_of_earlier_weights_get_no_wall_time(tmp_path: Path) -> Non
     import csv
     from types import SimpleNamespace
 
-    from services.learner import Learner
+    from services.learner.reporting import Throughput, eval_metrics_row
+    from silo.metrics_csv import CSV_FIELDS, append_row, train_figures
 
-    learner = Learner.__new__(Learner)  # the row's bookkeeping only: no env, Redis or servers
-    learner.agent = SimpleNamespace(env_steps=401_000, episodes=9_000, updates=9_900)
-    learner.start, learner.resumed, learner._start_steps = time.monotonic() - 10.0, True, 400_036
-    learner.csv_path, learner.tb, learner.stats = tmp_path / "metrics.csv", None, {}
-    learner.prom = SimpleNamespace(scalars=lambda *a: None)
-    learner.recent = []
+    counts = SimpleNamespace(env_steps=401_000, episodes=9_000, updates=9_900)
+    clock = Throughput(start=time.monotonic() - 10.0, start_steps=400_036, resumed=True)
+    csv_path = tmp_path / "metrics.csv"
     result = {"success_rate": 0.5, "coverage": 0.4, "subgoal_reach_rate": 0.9, "mean_skip": 1.5}
-    learner._row(result, "evaluator", 9199, 400_036)  # the previous process's weights
-    learner._row(result, "evaluator", 9300, 410_000)  # this process's
-    learner.resumed = False  # a fresh run: every row is its own
-    learner._start_steps = 0
-    learner._row(result, "evaluator", 1, 10_000)
-    rows = list(csv.DictReader(learner.csv_path.open()))
+
+    def row(version: int, env_steps: int) -> None:
+        values = eval_metrics_row(
+            result, "evaluator", version, env_steps, counts, clock, time.monotonic(), train_figures([]), {}
+        )
+        append_row(csv_path, values, CSV_FIELDS)
+
+    row(9199, 400_036)  # the previous process's weights
+    row(9300, 410_000)  # this process's
+    clock = Throughput(start=clock.start, start_steps=0, resumed=False)  # a fresh run: every row is its own
+    row(1, 10_000)
+    rows = list(csv.DictReader(csv_path.open()))
     assert (rows[0]["wall_s"], rows[0]["steps_per_s"]) == ("", "")
     assert all(float(r["wall_s"]) >= 10.0 and float(r["steps_per_s"]) > 0 for r in rows[1:])
     assert [r["success_rate"] for r in rows] == ["0.5"] * 3 and rows[0]["weights_version"] == "9199"

@@ -1,11 +1,10 @@
-"""silo.metrics: Prometheus naming and types scraped over real HTTP, TensorBoard files, fan-out."""
+"""silo.metrics: Prometheus naming and types scraped over real HTTP, TensorBoard files."""
 
 from __future__ import annotations
 
 import math
 import time
 import urllib.request
-from collections.abc import Mapping
 from pathlib import Path
 
 import pytest
@@ -13,7 +12,6 @@ from prometheus_client.parser import text_string_to_metric_families
 
 from silo.metrics import (
     MetricsWriter,
-    MultiWriter,
     PrometheusWriter,
     TensorBoardWriter,
     prometheus_name,
@@ -93,30 +91,8 @@ def test_registries_are_separate_and_collisions_fail() -> None:
     assert a.registry.get_sample_value("silo_y_total") == 0.0
 
 
-class Recorder:
-    def __init__(self, fail: bool = False) -> None:
-        self.calls: list[tuple[int, dict[str, float]]] = []
-        self.closed = False
-        self.fail = fail
-
-    def scalars(self, step: int, values: Mapping[str, float]) -> None:
-        self.calls.append((step, dict(values)))
-        if self.fail:
-            raise RuntimeError("boom")
-
-    def close(self) -> None:
-        self.closed = True
-
-
-def test_multiwriter_fans_out_and_reraises() -> None:
-    bad, good = Recorder(fail=True), Recorder()
-    multi = MultiWriter(bad, good)
-    assert isinstance(multi, MetricsWriter) and isinstance(PrometheusWriter(), MetricsWriter)
-    with pytest.raises(RuntimeError, match="boom"):
-        multi.scalars(3, {"a/b": 1.0})
-    assert good.calls == [(3, {"a/b": 1.0})]
-    multi.close()
-    assert bad.closed and good.closed
+def test_writers_are_metrics_writers() -> None:
+    assert isinstance(PrometheusWriter(), MetricsWriter)
 
 
 def test_tensorboard_writer(tmp_path: Path) -> None:

@@ -221,7 +221,7 @@ def _stream_entries(reply: Any) -> list[tuple[bytes, dict[bytes, bytes]]]:
 
 
 class RedisReplayWriter:
-    """Stores episodes in Redis (the `silo.core.ReplayWriter` role), at most `capacity_episodes`.
+    """Stores episodes in Redis, at most `capacity_episodes`.
 
     Contract of `insert`: when it returns, the episode is stored whole and acknowledged by
     Redis (durable against a Redis crash only with `appendfsync always`, see docs/replay.md),

@@ -147,7 +147,7 @@ class WeightClient:
         return got.version, got.weights
 
     def latest(self) -> tuple[int, dict[str, torch.Tensor]]:
-        """`silo.core.WeightSource`: the newest published weights."""
+        """(version, weights): the newest published weights."""
         return self.get()
 
     def watch_info(self, after_version: int = 0) -> Iterator[VersionInfo]:

@@ -185,7 +185,7 @@ class WeightPublisher:
             return self._snapshot
 
     def latest(self) -> tuple[int, dict[str, torch.Tensor]]:
-        """`silo.core.WeightSource` in-process: (version, weights decoded from the latest bytes).
+        """In-process: (version, weights decoded from the latest bytes).
 
         Raises LookupError before the first publish.
         """

@@ -109,9 +109,8 @@ def cmd_collect(args: argparse.Namespace) -> int:
     if args.policy is None and args.demos is not None:
         raise ValueError("--demos is for --policy (the demonstrations the policies follow)")
     if args.policy is not None:
-        from silo.checkpoint import read_config
+        from silo.checkpoint import read_config, resolve_checkpoint
         from silo.embeddings.policy_frames import collect_from_policies
-        from silo.evaluate_cli import _resolve
 
         if args.demos is None:
             raise ValueError("--policy needs --demos (the demonstrations to follow)")
@@ -121,7 +120,7 @@ def cmd_collect(args: argparse.Namespace) -> int:
 
         torch.set_num_threads(1)  # 2x128 MLPs and one render per frame: a second thread only contends
         for c in args.policy:
-            task = read_config(_resolve(Path(c))).task
+            task = read_config(resolve_checkpoint(Path(c))).task
             if task != args.task:
                 raise ValueError(f"--policy {c} is a {task!r} policy, not {args.task!r}")
         frames = collect_from_policies(

@@ -92,11 +92,10 @@ def collect_from_policies(
     import torch
 
     from silo.agent import SiloAgent
-    from silo.checkpoint import load_weights, read_config
+    from silo.checkpoint import load_weights, read_config, resolve_checkpoint
     from silo.demos.format import load_demos
     from silo.envs import make_task
     from silo.evaluate import EVAL_SEED_BASE
-    from silo.evaluate_cli import _resolve
     from silo.rollout import rollout
     from silo.subgoals import demo_subgoals
 
@@ -106,7 +105,7 @@ def collect_from_policies(
         raise ValueError(f"collect: meta_epsilon must be in [0, 1], got {meta_epsilon}")
     if not checkpoints:
         raise ValueError("collect: give at least one policy checkpoint")
-    paths = [_resolve(Path(c)) for c in checkpoints]
+    paths = [resolve_checkpoint(Path(c)) for c in checkpoints]
     cfgs = [read_config(p) for p in paths]
     task = cfgs[0].task
     for c, cfg in zip(checkpoints, cfgs, strict=True):

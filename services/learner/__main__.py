@@ -1,0 +1,5 @@
+import sys
+
+from services.learner.cli import main
+
+sys.exit(main())

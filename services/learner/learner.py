@@ -1,0 +1,383 @@
+"""`Learner`: the distributed learner of one run folder, composed of its parts.
+
+Each loop iteration: take the episodes the rate limiter admits (`feed.ReplayFeed`), do the
+gradient steps it allows (`_train`), publish (`publishing.PolicyPublisher`), report
+(`reporting` values written by `outputs.Outputs`) and checkpoint when due (`checkpointing`).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import redis
+import torch
+
+from services.learner import checkpointing, reporting
+from services.learner.feed import ReplayFeed
+from services.learner.options import LearnerOptions
+from services.learner.outputs import EVALUATOR, Outputs
+from services.learner.publishing import PolicyPublisher
+from silo.agent import SiloAgent
+from silo.checkpoint import init_from_weights
+from silo.config import TrainConfig
+from silo.distributed.control import ControlPlane
+from silo.distributed.rate_limiter import SampleToInsertRatio
+from silo.distributed.replay_redis import connect, redact_url
+from silo.distributed.runtime import build_env, env_dims, load_demo_positions, reachable_host
+from silo.distributed.weights_service import LearnerStatus, serve_weights
+from silo.evaluate import evaluate
+from silo.metrics import serve_metrics, stop_metrics
+from silo.metrics_csv import train_figures
+
+log = logging.getLogger("services.learner")
+
+
+class LearnerInterrupted(RuntimeError):
+    """`Learner.run` was stopped (signal / `request_stop`) before `cfg.steps`; a checkpoint was written."""
+
+
+class Learner:
+    """The distributed learner of one run folder (see `services.learner`)."""
+
+    def __init__(self, cfg: TrainConfig, out: Path, opts: LearnerOptions | None = None) -> None:
+        self.cfg = cfg
+        self.out = Path(out)
+        self.opts = opts or LearnerOptions()
+        self._interrupt = threading.Event()
+        self.final: dict[str, Any] | None = None
+        self.publisher: PolicyPublisher | None = None
+        # read by the gRPC Status handler, which answers from before the end of `_setup`
+        self.rates = reporting.Rates()
+
+    def request_stop(self) -> None:
+        """Stop after the current gradient step, checkpoint and make `run` raise LearnerInterrupted."""
+        self._interrupt.set()
+
+    # -- setup -----------------------------------------------------------------------------
+    def _setup(self) -> None:
+        cfg, opts, out = self.cfg, self.opts, self.out
+        torch.set_num_threads(cfg.torch_threads)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "learner.pid").write_text(str(os.getpid()))
+        start = time.monotonic()
+        self.env = build_env(cfg.task, opts.env_factory)
+        _, _, self.max_len = env_dims(self.env)
+        self.eval_demos = load_demo_positions(cfg.eval_demos, cfg.task)
+        load_demo_positions(cfg.train_demos, cfg.task)  # fail here, not in every actor, when it is missing
+        self.agent = SiloAgent.for_env(cfg, self.env)
+        self.ckpt = out / "checkpoint"
+        state = checkpointing.load(self.agent, self.ckpt)
+        if state is None and cfg.init_weights:
+            init_from_weights(self.agent, cfg.init_weights)
+        self.clock = reporting.Throughput(start, self.agent.env_steps, resumed=state is not None)
+        self.limiter = self._limiter(state)
+        self._connect(state)
+        self.publisher = PolicyPublisher(
+            json.dumps(cfg.to_dict()),
+            int(state.get("weights_version", 0)) if state else 0,
+            opts.publish_every or max(1, cfg.updates_per_episode),
+        )
+        self.publisher.publish(self.agent)
+        self.server, self.grpc_port = serve_weights(
+            self.publisher.weights, opts.grpc_host, opts.grpc_port, opts.token, status_fn=self._status
+        )
+        self.outputs = Outputs(out, opts.tensorboard)
+        self.metrics_port = -1
+        self.stats: dict[str, float] = {}
+        self.redis_errors = 0
+        self.sample_idle_s = 0.0
+        self.insert_held = 0
+        self._rate_mark = (time.monotonic(), self.agent.updates, self.agent.episodes, self.agent.env_steps)
+        self.schedule = checkpointing.CheckpointSchedule(cfg.checkpoint_every, self.agent.env_steps)
+        self._set_progress()
+        if state is None:
+            self.checkpoint()
+        self._report()  # every metric exists before the endpoint is announced
+        self._serve_metrics()
+        log.info(
+            "learner up: pid %d, gRPC %s:%d, metrics %d, redis %s, resumed=%s, env_steps=%d, replay=%d",
+            os.getpid(),
+            opts.grpc_host,
+            self.grpc_port,
+            self.metrics_port,
+            redact_url(opts.redis_url),
+            self.clock.resumed,
+            self.agent.env_steps,
+            len(self.agent.low_replay),
+        )
+
+    def _limiter(self, state: dict[str, Any] | None) -> SampleToInsertRatio | None:
+        """samples_per_insert = `updates_per_episode`, min_size = `warmup_episodes`; None for 0 updates."""
+        spi = self.cfg.updates_per_episode
+        if spi <= 0:
+            return None
+        buffer = self.opts.error_buffer if self.opts.error_buffer is not None else max(1.0, float(spi))
+        limiter = SampleToInsertRatio(spi, max(1, self.cfg.warmup_episodes), buffer)
+        if state is not None and state.get("limiter"):
+            limiter.load_state(state["limiter"])
+        return limiter
+
+    def _connect(self, state: dict[str, Any] | None) -> None:
+        """Redis, the control keys and the replay feed; a resume rebuilds the replays from Redis."""
+        opts = self.opts
+        # once stopping, Redis commands fail at once instead of retrying ~10 s each (Redis may be gone)
+        self.redis = connect(opts.redis_url, opts.redis_password, stop=self._interrupt)
+        self.ctl = ControlPlane(self.redis, opts.key_prefix)
+        self.feed = ReplayFeed(
+            self.agent, self.limiter, self.redis, opts.key_prefix, self.clock, self._version, self._interrupt
+        )
+        stored = self.feed.stored()
+        if state is None:
+            if stored > 0:
+                raise ValueError(
+                    f"the replay at {redact_url(opts.redis_url)} (prefix {opts.key_prefix!r}) already holds {stored} "
+                    f"episodes but {self.out} has no checkpoint: use an empty Redis, another key prefix, or the run "
+                    "folder that made it"
+                )
+            self.ctl.reset(endpoints=False)
+        else:
+            self.ctl.clear_stop()
+            info = self.feed.rebuild(state, stored)
+            checkpointing.record_resume(self.out, info)
+            log.info("resumed from %s: %s", self.ckpt, info)
+
+    def _serve_metrics(self) -> None:
+        if self.opts.metrics_port < 0:
+            return
+        prom = self.outputs.prom
+        self.metrics_port = serve_metrics(prom.registry, port=self.opts.metrics_port, host=self.opts.metrics_host)
+        host = reachable_host(self.opts.metrics_host, self.opts.advertise_host)
+        self.ctl.register_endpoint("learner", f"{host}:{self.metrics_port}")
+
+    # -- state others read -----------------------------------------------------------------
+    def _version(self) -> int:
+        return self.publisher.version if self.publisher is not None else 0
+
+    def _status(self) -> LearnerStatus:
+        return {
+            "env_steps": self.agent.env_steps,
+            "replay_size": len(self.agent.low_replay),
+            "updates_per_s": self.rates.updates_per_s,
+            "task": self.cfg.task,
+            "meta": self.cfg.meta,
+        }
+
+    def _set_progress(self) -> None:
+        try:
+            self.ctl.set_progress(
+                consumed_n=self.feed.mirror.last_n,
+                env_steps=self.agent.env_steps,
+                episodes=self.agent.episodes,
+                updates=self.agent.updates,
+                version=self._version(),
+                steps=self.cfg.steps,
+                pid=os.getpid(),
+            )
+        except redis.RedisError:
+            self.redis_errors += 1
+
+    def _redis_errors(self) -> int:
+        return self.redis_errors + self.feed.redis_errors
+
+    # -- checkpoint ------------------------------------------------------------------------
+    def checkpoint(self) -> None:
+        """A learner checkpoint of the current state (agent without replays, mirror position, limiter)."""
+        limiter_state = self.limiter.state() if self.limiter is not None else None
+        extra = checkpointing.checkpoint_extra(self.agent, self.feed.mirror, limiter_state, self._version())
+        checkpointing.save(self.agent, self.ckpt, extra)
+        self.schedule.saved(self.agent.env_steps)
+
+    # -- reports ---------------------------------------------------------------------------
+    def _eval_row(self, result: dict[str, Any], source: str, version: int, env_steps: int, **counts: Any) -> None:
+        row = reporting.eval_metrics_row(
+            result,
+            source,
+            version,
+            env_steps,
+            self.agent,
+            self.clock,
+            time.monotonic(),
+            train_figures(self.feed.recent),
+            self.stats,
+            **counts,
+        )
+        self.outputs.eval_row(row, result, version)
+
+    def _poll_evals(self) -> None:
+        try:
+            entries = self.outputs.new_evals(self.ctl)
+        except redis.RedisError:
+            self.redis_errors += 1
+            return
+        for e in entries:
+            self._eval_row(
+                e,
+                EVALUATOR,
+                int(e.get("version", 0)),
+                int(e.get("env_steps", 0)),
+                episodes=int(e["episodes"]) if e.get("episodes") else None,
+                updates=int(e["learner_step"]) if "learner_step" in e else None,
+            )
+            self.outputs.eval_cursor += 1
+
+    def _report(self) -> None:
+        agent, now = self.agent, time.monotonic()
+        self.rates = reporting.rates_between(self._rate_mark, now, agent, self.rates)
+        self._rate_mark = (now, agent.updates, agent.episodes, agent.env_steps)
+        lag = self.feed.lag()
+        train = train_figures(self.feed.recent)
+        assert self.publisher is not None
+        values = reporting.learner_values(
+            agent,
+            self.rates,
+            reporting.ReplaySizes(len(agent.low_replay), agent.low_replay.num_steps, len(agent.meta_replay)),
+            epsilon=agent.epsilon(),
+            weights_version=self.publisher.version,
+            publishes=self.publisher.publishes,
+            mirror_lag=lag,
+            policy_lag=self.feed.policy_lag,
+            redis_errors=self._redis_errors(),
+            target_env_steps=self.cfg.steps,
+            mirror=self.feed.mirror.counters(),
+            train=train,
+            stats=self.stats,
+        )
+        if self.limiter is not None:
+            lim = self.limiter
+            values.update(
+                reporting.limiter_values(
+                    lim.stats(), lim.sample_allowance(), lim.insert_allowance(), self.sample_idle_s, self.insert_held
+                )
+            )
+        tb = reporting.tensorboard_values(values, train, agent.episodes) if self.outputs.tb is not None else None
+        self.outputs.values(agent.env_steps, values, tb)
+        self._set_progress()
+
+    # -- the loop --------------------------------------------------------------------------
+    def _take_episodes(self) -> None:
+        """Mirror as many new episodes as the limiter admits, never past the one that crosses
+        `cfg.steps` (as the local runner stops there)."""
+        cfg, lim, mirror = self.cfg, self.limiter, self.feed.mirror
+        if self.agent.env_steps >= cfg.steps:
+            return
+        allow = lim.insert_allowance() if lim is not None else mirror.batch_size
+        allow = min(allow, mirror.batch_size, max(1, (cfg.steps - self.agent.env_steps) // self.max_len))
+        if allow > 0:
+            idle = lim is None or lim.sample_allowance() == 0
+            before = mirror.last_n
+            took = self.feed.sync(allow, block_ms=50 if idle else 0)
+            if took is not None:
+                self.outputs.prom.observe("learner/sync_seconds", took)
+                if mirror.last_n != before:
+                    self._set_progress()
+        elif mirror.last_n < self.feed.stored_hint():
+            self.insert_held += 1
+
+    def _train(self) -> int:
+        """The gradient steps the limiter allows (at most `update_chunk`); returns how many."""
+        lim = self.limiter
+        k = min(lim.sample_allowance(), self.opts.update_chunk) if lim is not None else 0
+        if k > 0:
+            assert lim is not None
+            # One call for the chunk: the same numbers as k calls of update(1), and with
+            # learner_processes = 2 one round trip to the meta worker instead of k.
+            t = time.perf_counter()
+            self.stats = self.agent.update(k)
+            per_step = (time.perf_counter() - t) / k
+            for _ in range(k):
+                self.outputs.prom.observe("learner/update_seconds", per_step)
+            lim.record_sample(k)
+        return k
+
+    def _loop(self) -> bool:
+        """Train until `cfg.steps` (True) or an interrupt (False)."""
+        assert self.publisher is not None
+        last_report = 0.0
+        while not self._interrupt.is_set():
+            t_iter = time.monotonic()
+            self._take_episodes()
+            k = self._train()
+            self.publisher.after_updates(self.agent, k)
+            if k == 0:
+                self.sample_idle_s += time.monotonic() - t_iter
+            now = time.monotonic()
+            if now - last_report >= self.opts.report_every_s:
+                last_report = now
+                self._report()
+                self._poll_evals()
+            if self.schedule.due(self.agent.env_steps):
+                self.checkpoint()
+            if self.agent.env_steps >= self.cfg.steps and k == 0:
+                return True
+        return False
+
+    # -- the end ---------------------------------------------------------------------------
+    def _finish(self) -> dict[str, Any]:
+        assert self.publisher is not None
+        summary = reporting.summary(
+            self.agent,
+            self.clock,
+            time.monotonic(),
+            self.publisher.version,
+            self._redis_errors(),
+            self.feed.mirror.counters(),
+        )
+        try:
+            self.ctl.request_stop("learner finished")
+        except redis.RedisError:
+            self.redis_errors += 1
+        self.publisher.publish(self.agent)
+        self._poll_evals()
+        final = evaluate(
+            self.env,
+            self.eval_demos,
+            self.agent.meta,
+            self.agent.low,
+            window_size=self.cfg.meta_window,
+            threshold_m=self.cfg.threshold_m,
+            seed=self.cfg.seed,
+        )
+        self._eval_row(final, "final", self.publisher.version, self.agent.env_steps)
+        self._report()
+        self.checkpoint()
+        (self.out / "learner_summary.json").write_text(json.dumps(summary, indent=2))
+        (self.out / "final_eval.json").write_text(json.dumps(final, indent=2))
+        self.final = final
+        return final
+
+    def _teardown(self) -> None:
+        publisher = self.publisher
+        for fn in (
+            lambda: self.server.stop(1.0),
+            lambda: publisher.close() if publisher is not None else None,
+            lambda: stop_metrics(self.metrics_port) if self.metrics_port >= 0 else None,
+            lambda: self.outputs.close(),
+            lambda: self.env.close(),
+            lambda: self.agent.close(),
+            lambda: self.redis.close(),
+        ):
+            try:
+                fn()
+            except Exception:  # one failing release must not skip the others
+                log.debug("learner teardown step failed", exc_info=True)
+
+    def run(self) -> dict[str, Any]:
+        """Train, evaluate, write final_eval.json; returns the final evaluation.
+
+        Raises LearnerInterrupted (after a checkpoint) when stopped early, ValueError for a run
+        folder / replay mismatch, redis.RedisError if Redis is unreachable at start.
+        """
+        self._setup()
+        try:
+            if self._loop():
+                return self._finish()
+            self.checkpoint()
+            raise LearnerInterrupted(f"stopped at {self.agent.env_steps} env steps (checkpoint written)")
+        finally:
+            self._teardown()
