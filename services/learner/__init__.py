@@ -2,14 +2,16 @@
 
     python -m services.learner --out runs/x --redis-url redis://127.0.0.1:6379/0 [config flags]
 
-One process (`Learner.run`, `services.learner.learner`), the counterpart of `silo.train.train`'s
-loop with the actor and the replay moved out:
-
 Its config is the run folder's `config.json` (written by the driver; with a checkpoint, the
 checkpoint's config with the `RESUME_FIELDS` of `config.json` and of the config flags given:
 `silo.flags.run_folder_config`); the config flags apply on top when started by hand. Parts:
 `feed` (episodes in), `publishing` (weights out), `checkpointing`, `reporting` (pure functions
-of the counters) written by `outputs`, `options` (how it connects) and `cli`.
+of the counters) written by `outputs`, `options` (how it connects) and `cli`. The package
+imports none of them: the driver reads `options` before the generated gRPC code exists
+(`services.driver.project.ensure_generated_code`).
+
+One process (`Learner.run`, `services.learner.learner`), the counterpart of `silo.train.train`'s
+loop with the actor and the replay moved out:
 
 1. `RedisReplayMirror.sync` adds new episodes from the Redis stream to the agent's in-memory
    replays; its `on_episode` calls `SiloAgent.note_episode` (normalisers, counters, epsilon) and
@@ -52,8 +54,3 @@ corrupt, rejected, missing, missed), `eval_*`, histograms `learner_update_second
 Exit codes: 0 finished; 2 bad configuration; 130 / 143 stopped by SIGINT / SIGTERM (after a
 checkpoint).
 """
-
-from services.learner.learner import Learner, LearnerInterrupted
-from services.learner.options import LearnerOptions
-
-__all__ = ["Learner", "LearnerInterrupted", "LearnerOptions"]
