@@ -5,10 +5,10 @@
 Its config is the run folder's `config.json` (written by the driver; with a checkpoint, the
 checkpoint's config with the `RESUME_FIELDS` of `config.json` and of the config flags given:
 `silo.flags.run_folder_config`); the config flags apply on top when started by hand. Parts:
-`feed` (episodes in), `publishing` (weights out), `checkpointing`, `reporting` (pure functions
-of the counters) written by `outputs`, `options` (how it connects) and `cli`. The package
-imports none of them: the driver reads `options` before the generated gRPC code exists
-(`services.driver.project.ensure_generated_code`).
+`feed` (episodes in), `training` (the rate-limited steps), `publishing` (weights out),
+`checkpointing`, `reporting` (pure functions of the counters) written by `outputs`, `options`
+(how it connects) and `cli`. The package imports none of them: the driver reads `options`
+before the generated gRPC code exists (`services.driver.project.ensure_generated_code`).
 
 One process (`Learner.run`, `services.learner.learner`), the counterpart of `silo.train.train`'s
 loop with the actor and the replay moved out:

@@ -1,8 +1,9 @@
 """`Learner`: the distributed learner of one run folder, composed of its parts.
 
-Each loop iteration: take the episodes the rate limiter admits (`feed.ReplayFeed`), do the
-gradient steps it allows (`_train`), publish (`publishing.PolicyPublisher`), report
-(`reporting` values written by `outputs.Outputs`) and checkpoint when due (`checkpointing`).
+Each loop iteration: take the episodes the rate limiter admits from the Redis mirror
+(`feed.ReplayFeed`) and do the gradient steps it allows (`training.Trainer`), publish
+(`publishing.PolicyPublisher`), report (`reporting` values written by `outputs.Outputs`) and
+checkpoint when due (`checkpointing`).
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from services.learner.feed import ReplayFeed
 from services.learner.options import LearnerOptions
 from services.learner.outputs import EVALUATOR, Outputs
 from services.learner.publishing import PolicyPublisher
+from services.learner.training import Trainer
 from silo.agent import SiloAgent
 from silo.checkpoint import init_from_weights
 from silo.config import TrainConfig
@@ -88,11 +90,11 @@ class Learner:
             self.publisher.weights, opts.grpc_host, opts.grpc_port, opts.token, status_fn=self._status
         )
         self.outputs = Outputs(out, opts.tensorboard)
+        self.trainer = Trainer(
+            self.agent, self.limiter, self.feed, self.outputs.prom, cfg.steps, self.max_len, opts.update_chunk
+        )
         self.metrics_port = -1
-        self.stats: dict[str, float] = {}
         self.redis_errors = 0
-        self.sample_idle_s = 0.0
-        self.insert_held = 0
         self._rate_mark = (time.monotonic(), self.agent.updates, self.agent.episodes, self.agent.env_steps)
         self.schedule = checkpointing.CheckpointSchedule(cfg.checkpoint_every, self.agent.env_steps)
         self._set_progress()
@@ -204,7 +206,7 @@ class Learner:
             self.clock,
             time.monotonic(),
             train_figures(self.feed.recent),
-            self.stats,
+            self.trainer.stats,
             **counts,
         )
         self.outputs.eval_row(row, result, version)
@@ -246,13 +248,17 @@ class Learner:
             target_env_steps=self.cfg.steps,
             mirror=self.feed.mirror.counters(),
             train=train,
-            stats=self.stats,
+            stats=self.trainer.stats,
         )
         if self.limiter is not None:
             lim = self.limiter
             values.update(
                 reporting.limiter_values(
-                    lim.stats(), lim.sample_allowance(), lim.insert_allowance(), self.sample_idle_s, self.insert_held
+                    lim.stats(),
+                    lim.sample_allowance(),
+                    lim.insert_allowance(),
+                    self.trainer.sample_idle_s,
+                    self.trainer.insert_held,
                 )
             )
         tb = reporting.tensorboard_values(values, train, agent.episodes) if self.outputs.tb is not None else None
@@ -260,52 +266,13 @@ class Learner:
         self._set_progress()
 
     # -- the loop --------------------------------------------------------------------------
-    def _take_episodes(self) -> None:
-        """Mirror as many new episodes as the limiter admits, never past the one that crosses
-        `cfg.steps` (as the local runner stops there)."""
-        cfg, lim, mirror = self.cfg, self.limiter, self.feed.mirror
-        if self.agent.env_steps >= cfg.steps:
-            return
-        allow = lim.insert_allowance() if lim is not None else mirror.batch_size
-        allow = min(allow, mirror.batch_size, max(1, (cfg.steps - self.agent.env_steps) // self.max_len))
-        if allow > 0:
-            idle = lim is None or lim.sample_allowance() == 0
-            before = mirror.last_n
-            took = self.feed.sync(allow, block_ms=50 if idle else 0)
-            if took is not None:
-                self.outputs.prom.observe("learner/sync_seconds", took)
-                if mirror.last_n != before:
-                    self._set_progress()
-        elif mirror.last_n < self.feed.stored_hint():
-            self.insert_held += 1
-
-    def _train(self) -> int:
-        """The gradient steps the limiter allows (at most `update_chunk`); returns how many."""
-        lim = self.limiter
-        k = min(lim.sample_allowance(), self.opts.update_chunk) if lim is not None else 0
-        if k > 0:
-            assert lim is not None
-            # One call for the chunk: the same numbers as k calls of update(1), and with
-            # learner_processes = 2 one round trip to the meta worker instead of k.
-            t = time.perf_counter()
-            self.stats = self.agent.update(k)
-            per_step = (time.perf_counter() - t) / k
-            for _ in range(k):
-                self.outputs.prom.observe("learner/update_seconds", per_step)
-            lim.record_sample(k)
-        return k
-
     def _loop(self) -> bool:
         """Train until `cfg.steps` (True) or an interrupt (False)."""
         assert self.publisher is not None
         last_report = 0.0
         while not self._interrupt.is_set():
-            t_iter = time.monotonic()
-            self._take_episodes()
-            k = self._train()
+            k = self.trainer.round(on_new=self._set_progress)
             self.publisher.after_updates(self.agent, k)
-            if k == 0:
-                self.sample_idle_s += time.monotonic() - t_iter
             now = time.monotonic()
             if now - last_report >= self.opts.report_every_s:
                 last_report = now
@@ -313,7 +280,7 @@ class Learner:
                 self._poll_evals()
             if self.schedule.due(self.agent.env_steps):
                 self.checkpoint()
-            if self.agent.env_steps >= self.cfg.steps and k == 0:
+            if self.trainer.done(k):
                 return True
         return False
 
