@@ -22,6 +22,8 @@ from silo.flags import add_config_flags, print_result, train_config
 
 def cmd_train(args: argparse.Namespace) -> int:
     """`silo train ...`: the local, single-process runner (`silo.train`)."""
+    if getattr(args, "distributed", False):
+        raise ValueError("--distributed needs the services: run it with the `silo` command (services.cli)")
     from silo.train import train
 
     result = train(train_config(args), Path(args.out), resume=args.resume, progress=not args.no_progress)
@@ -78,6 +80,8 @@ def build_parser(
     train_p.set_defaults(func=cmd_train)
     if train_extras is not None:
         train_extras(train_p)
+    else:  # `python -m silo`: say where distributed training is instead of "unrecognized arguments"
+        train_p.add_argument("--distributed", action="store_true", help=argparse.SUPPRESS)
 
     eval_p = sub.add_parser("eval", help="evaluate a checkpoint on held-out demonstrations")
     eval_p.add_argument("--checkpoint", required=True, help="a run's checkpoint folder or a release folder")

@@ -7,6 +7,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 import silo
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -14,6 +16,8 @@ ROOT = Path(__file__).resolve().parents[1]
 CHECK = """
 import importlib, pkgutil, sys
 sys.modules["services"] = None  # any import of services (or services.x) raises ImportError
+import pytest
+
 import silo
 names = [m.name for m in pkgutil.walk_packages(silo.__path__, "silo.") if not m.name.endswith("__main__")]
 for name in names:
@@ -43,3 +47,16 @@ def test_no_silo_source_names_services_in_an_import() -> None:
             if len(words) >= 2 and words[0] in ("import", "from") and words[1].split(".")[0] == "services":
                 offenders.append(f"{path.relative_to(ROOT)}:{i}: {line.strip()}")
     assert offenders == []
+
+
+def test_library_cli_sends_distributed_training_to_the_console_script(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """`python -m silo` is the library's command line; `silo train --distributed` is the console
+    script's (`services.cli`), and the library's says so in one line instead of training locally."""
+    from silo.cli import main
+
+    assert main(["train", "--out", str(tmp_path / "run"), "--distributed"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: --distributed needs the services") and "silo" in err
+    assert not (tmp_path / "run").exists()
