@@ -13,16 +13,13 @@ import inspect
 from dataclasses import dataclass, fields
 from typing import Any
 
+from silo.tasks import TASK_NAMES, TASKS
+
 META_CHOICES = ("learned", "sequential", "random-skip")
 EMBEDDING_CHOICES = ("state", "position-predictor")
-TASK_CHOICES = ("obstacle-push", "pick-and-place", "obstacle-push-real", "furniture-assembly")
-TASK_THRESHOLDS_M = {
-    "obstacle-push": 0.02,
-    "pick-and-place": 0.02,
-    "obstacle-push-real": 0.025,
-    "furniture-assembly": 0.02,
-}
-"""Each task's sub-goal threshold (paper Sec. 4 and App. A.4): what `threshold_m = 0` resolves to."""
+TASK_CHOICES = TASK_NAMES
+TASK_THRESHOLDS_M = {name: spec.threshold_m for name, spec in TASKS.items()}
+"""Each task's sub-goal threshold (`silo.tasks.TaskSpec.threshold_m`): what `threshold_m = 0` resolves to."""
 
 
 @dataclass(frozen=True)

@@ -2,33 +2,24 @@
 
 Demo files store frames as (T, 7): object xyz (m) + quaternion w-x-y-z. Most tasks check
 sub-goals on the object's xyz (the first three columns). A task with another embedding (e.g.
-furniture assembly's keypoints) gives its env class a static `embed_frames(frames) -> (T, D)`;
-`demo_subgoals` finds it through the Gymnasium registration, so runners need no per-task code.
+furniture assembly's keypoints) names its `embed_frames(frames) -> (T, D)` in its
+`silo.tasks.TaskSpec.embedder`, so runners need no per-task code.
 """
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Callable
-from typing import Any
 
 import numpy as np
 
 
 def frame_embedder(task: str) -> Callable[[np.ndarray], np.ndarray] | None:
-    """The task env class's `embed_frames`, or None when the task uses object xyz."""
-    import gymnasium as gym
+    """The task's embedding function (`silo.tasks.TaskSpec.embedder`), or None when the task uses
+    object xyz (or is unknown)."""
+    from silo.tasks import TASKS
 
-    from silo.envs import TASK_IDS
-
-    if task not in TASK_IDS:
-        return None
-    entry = gym.spec(TASK_IDS[task]).entry_point
-    if not isinstance(entry, str):
-        return getattr(entry, "embed_frames", None)
-    module, name = entry.split(":")
-    cls: Any = getattr(importlib.import_module(module), name)
-    return getattr(cls, "embed_frames", None)
+    spec = TASKS.get(task)
+    return None if spec is None else spec.frame_embedder()
 
 
 def demo_subgoals(task: str, frames: np.ndarray) -> np.ndarray:

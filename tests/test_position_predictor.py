@@ -243,7 +243,8 @@ def test_policy_rollout_frames_and_fine_tuning_a_released_predictor(
     """`collect --policy`: the released Pick-and-place policy's exploring rollouts, rendered; then
     `train --init ... --init-frames-unknown` goes on from a predictor whose frames are not given."""
     from silo.cli import main
-    from silo.demos.format import generate_split, save_demos
+    from silo.demos.format import save_demos
+    from silo.demos.splits import generate_split
     from silo.envs.geometry import BLOCK_REST_Z
 
     demos = save_demos(

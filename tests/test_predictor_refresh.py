@@ -126,7 +126,8 @@ def test_state_round_trip_and_bad_input(tmp_path: Path) -> None:
 
 def test_refreshed_training_resumes_exactly_and_eval_uses_the_refreshed_predictor(tmp_path: Path) -> None:
     """Real robosuite Pick-and-place, frames rendered every step, the released predictor refreshed."""
-    from silo.demos.format import generate_split, load_demos, save_demos
+    from silo.demos.format import load_demos, save_demos
+    from silo.demos.splits import generate_split
     from silo.evaluate_cli import run_eval
     from silo.subgoals import demo_subgoals
     from silo.train import train

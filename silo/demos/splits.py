@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from silo.demos.format import DEFAULT_SPLITS, SPLITS, TASKS, Demonstration, split_spec
+from silo.tasks import load, task_spec
 
 __all__ = ["DEFAULT_SPLITS", "demo_seeds", "generate_split", "record_demo"]
 
@@ -26,24 +27,10 @@ def demo_seeds(seed: int, num: int) -> list[int]:
 
 
 def record_demo(task: str, seed: int) -> tuple[np.ndarray, dict[str, Any]]:
-    """Record one demonstration of `task` from its integer seed: (frames (T, 7), meta)."""
-    if task == "furniture-assembly":  # scripted part motion, no simulator
-        from silo.demos.furniture_script import record_furniture_demo_with_meta
-
-        return record_furniture_demo_with_meta(seed)
-    if task == "obstacle-push-real":  # a hand push drawn kinematically, no robot
-        from silo.demos.real_twin_script import record_demo as record_real_twin_demo
-
-        return record_real_twin_demo(seed)
-    from silo.demos import baxter
-
-    if task == "obstacle-push":
-        frames, meta = baxter.record_push_demo_with_meta(seed)
-    elif task == "pick-and-place":
-        frames, meta = baxter.record_pick_place_demo_with_meta(seed)
-    else:
-        raise ValueError(f"unknown task {task!r} (expected one of {', '.join(TASKS)})")
-    return frames, meta
+    """Record one demonstration of `task` from its integer seed: (frames (T, 7), meta), with the
+    task's recorder (`silo.tasks.TaskSpec.recorder`, imported now: it may need a simulator)."""
+    frames, meta = load(task_spec(task).recorder)(seed)
+    return np.asarray(frames), dict(meta)
 
 
 def generate_split(
