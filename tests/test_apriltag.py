@@ -1,6 +1,6 @@
 """`silo demos record-video`: AprilTag frames of a MuJoCo-rendered block back into its true path.
 
-A plain MuJoCo scene (`silo.testing.apriltag_scene`) films a 5 cm block carrying tag36h11 id 5
+A plain MuJoCo scene (`tests/apriltag_scene.py`) films a 5 cm block carrying tag36h11 id 5
 from a tilted camera (320x240, fovy 40 degrees); the block slides and turns along a known path.
 The frames go to a folder (and to an MJPG video), the CLI tracks them, and the recovered block
 centres must match the true ones within 5 mm. Then: occluded / out-of-view frames are reported
@@ -22,6 +22,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from apriltag_scene import BLOCK_HALF_SIZE_M, TagBlockScene, tag_family, tag_image
 
 from silo.cli import main
 from silo.demos.format import Demonstration, load_demos, read_header
@@ -38,7 +39,6 @@ from silo.demos.video import (
     release_detector,
     track_video,
 )
-from silo.testing.apriltag_scene import BLOCK_HALF_SIZE_M, TagBlockScene, tag_family, tag_image
 
 REPO = Path(__file__).resolve().parents[1]
 TAG_ID = 5

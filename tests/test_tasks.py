@@ -1,7 +1,7 @@
 """The Gymnasium tasks on real robosuite/MuJoCo (no fakes): API, geometry, limits, solvability.
 
 Obstacle push and Pick-and-place (paper App. A.1-A.2) are built through `gymnasium.make`. The
-scripted controllers of `silo.testing.scripted` show that the learner's tasks can be done: the
+scripted controllers of `tests/scripted.py` show that the learner's tasks can be done: the
 push goes around the obstacle to a goal, and the pick-and-place reaches a target inside the
 Sawyer's reach but not a demonstration's lateral milestone outside it. About 10 s on 2 cores.
 """
@@ -16,11 +16,11 @@ import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
+from scripted import GRASP_CLOSE_STEPS, block_yaw, pick_and_place_script, plan_push, push_around_obstacle
 
 import silo.envs  # noqa: F401  (registers the tasks)
 from silo.envs import geometry as geo
 from silo.envs.tasks import ObstaclePushEnv, PickAndPlaceEnv
-from silo.testing.scripted import GRASP_CLOSE_STEPS, block_yaw, pick_and_place_script, plan_push, push_around_obstacle
 
 PUSH_ID = "silo/ObstaclePush-v2"
 PICK_ID = "silo/PickAndPlace-v3"

@@ -1,4 +1,4 @@
-"""Scripted Sawyer controllers that show the tasks are solvable (used by tests and benchmarks).
+"""Scripted Sawyer controllers that show the tasks are solvable (`tests/test_tasks.py`).
 
 Obstacle push (`silo/ObstaclePush-v2`): `push_around_obstacle` pushes the block around the
 obstacle to a goal inside one 50-step episode. The closed gripper is a pusher 4.4 cm wide across
