@@ -55,6 +55,7 @@ lint: setup
 
 bench: setup
 	$(BIN)/python bench/env_speed.py
+	$(BIN)/python bench/furniture_speed.py
 	$(BIN)/python bench/learner_speed.py
 	$(BIN)/python bench/train_speed.py
 	$(BIN)/python bench/adam_fused.py

@@ -54,7 +54,9 @@ ROOT = Path(__file__).resolve().parent.parent
 FAKE_ENV = "silo.testing.fakes:PointReachEnv"
 PY = sys.executable
 
-pytestmark = pytest.mark.skipif(redis_server_binary() is None, reason="redis-server is not installed")
+needs_redis = pytest.mark.skipif(redis_server_binary() is None, reason="redis-server is not installed")
+"""For the runs that start their own embedded redis-server (the fixtures skip by themselves); the
+unit tests of this file run without one."""
 
 
 # -- helpers ---------------------------------------------------------------------------------
@@ -504,6 +506,7 @@ def meta_worker_pids(sid: int) -> set[int]:
     return pids
 
 
+@needs_redis
 @pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_learner_kill9_resumes_from_checkpoint_then_ctrl_c_and_resume(tmp_path: Path) -> None:
@@ -607,6 +610,7 @@ def session_alive(sid: int) -> list[int]:
     return pids
 
 
+@needs_redis
 @pytest.mark.slow
 @pytest.mark.timeout(420)
 def test_sigterm_stops_the_driver_and_everything_it_started(tmp_path: Path) -> None:
@@ -714,6 +718,7 @@ def job_args(cfg: TrainConfig, out: Path) -> list[str]:
     return args + ["--metrics-port", "0", "--grpc-port", "0", "--env-factory", FAKE_ENV, "--no-progress"]
 
 
+@needs_redis
 @pytest.mark.slow
 @pytest.mark.timeout(420)
 def test_ray_job_submit_to_a_ray_head(tmp_path: Path) -> None:
@@ -730,6 +735,7 @@ def test_ray_job_submit_to_a_ray_head(tmp_path: Path) -> None:
         assert json.loads((out / "final_eval.json").read_text())["num_demos"] == 3
 
 
+@needs_redis
 @pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_ray_job_stop_then_resubmit_with_auto_resume(tmp_path: Path) -> None:
@@ -781,10 +787,7 @@ def test_ray_job_stop_then_resubmit_with_auto_resume(tmp_path: Path) -> None:
 def test_cli_distributed_flags_parse() -> None:
     from silo.cli import build_parser
 
-    try:
-        args = build_parser().parse_args(["train", "--out", "x", "--distributed", "--actors", "3", "--grpc-port", "0"])
-    except ModuleNotFoundError as exc:  # silo.demos.cli may not exist yet in this checkout
-        pytest.skip(f"silo CLI not importable: {exc}")
+    args = build_parser().parse_args(["train", "--out", "x", "--distributed", "--actors", "3", "--grpc-port", "0"])
     assert args.distributed and args.actors == 3 and args.grpc_port == 0 and args.metrics_port == 9100
     from services.train import options_from_args
 

@@ -157,11 +157,10 @@ def test_watch_waits_when_after_version_is_ahead(served, client) -> None:  # typ
     t = threading.Thread(target=lambda: got.append(next(stream)), daemon=True)
     t.start()
     pub.publish(odd_weights(1), 1)  # version 2: not after 2
-    time.sleep(0.3)
     assert got == []
     pub.publish(odd_weights(2), 2)
     t.join(5)
-    assert got == [3]
+    assert got == [3]  # the stream's first message: version 2 was never sent, however long it waited
     stream.close()
 
 
@@ -311,7 +310,10 @@ def test_subscriber_reconnects_after_server_restart_same_port() -> None:
         assert sub.wait_for_version(1, 5) and sub.maybe_update()
         server.stop(None).wait(5)
         assert sub.maybe_update(every_k_episodes=1) is False and sub.fetch_errors == 1  # down: keeps weights
-        time.sleep(0.3)  # the watch notices and starts backing off
+        deadline = time.monotonic() + 10
+        while sub.connected and time.monotonic() < deadline:  # the watch notices and starts backing off
+            time.sleep(0.02)
+        assert not sub.connected and sub.stream_errors >= 1
 
         pub2 = WeightPublisher()  # a restarted learner: new publisher id, versions from 1 again
         new = odd_weights(99)

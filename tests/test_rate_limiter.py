@@ -9,6 +9,9 @@ import pytest
 
 from silo.distributed.rate_limiter import RateLimiterCancelled, RateLimiterTimeout, SampleToInsertRatio
 
+SAMPLES = 100
+"""Samples the threaded run draws before it stops."""
+
 
 @pytest.mark.parametrize(
     ("spi", "min_size", "eb", "want"),
@@ -107,6 +110,8 @@ def test_ratio_held_within_error_buffer(
     ("insert_sleep_s", "sample_sleep_s", "blocked"), [(0.0, 0.001, "insert"), (0.002, 0.0, "sample")]
 )
 def test_threaded_run_keeps_ratio(insert_sleep_s: float, sample_sleep_s: float, blocked: str) -> None:
+    """Two threads run until the learner has sampled `SAMPLES` items and the slower side's partner
+    has been blocked at least once; the ratio holds throughout."""
     rl = SampleToInsertRatio(2.0, 5, 4.0)
     stop = threading.Event()
     worst = [0.0]
@@ -128,12 +133,15 @@ def test_threaded_run_keeps_ratio(insert_sleep_s: float, sample_sleep_s: float, 
                 continue
             rl.record_sample(1)
             worst[0] = max(worst[0], abs(rl.samples - 2.0 * (rl.inserts - 5)))
+            st = rl.stats()
+            if st["samples"] >= SAMPLES and st[f"{blocked}_blocked"] > 0:  # a fixed amount of work, not a window
+                stop.set()
             time.sleep(sample_sleep_s)
 
     threads = [threading.Thread(target=actor), threading.Thread(target=learner)]
     for t in threads:
         t.start()
-    time.sleep(0.3)
+    stop.wait(60)  # a guard against a hang only: the learner stops the run
     stop.set()
     for t in threads:
         t.join(5)
