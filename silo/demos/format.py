@@ -14,9 +14,9 @@ One file holds one split (train or test) of one task::
 `save_demos` writes atomically (a temporary file in the same folder, fsynced, then renamed over
 the target), so a reader sees either the old file or the complete new one. `load_demos`
 validates everything before returning and raises `DemoFileError` (naming the file and the
-problem) rather than return partial data. Reading imports no simulator; generating
-demonstrations lives in `silo.demos.splits`. Task facts (names, default splits, demonstrator)
-come from `silo.tasks`.
+problem) rather than return partial data; given the run's task, it also refuses a file of
+another task or in other units. Reading imports no simulator; generating demonstrations lives
+in `silo.demos.splits`. Task facts (names, default splits, demonstrator) come from `silo.tasks`.
 """
 
 from __future__ import annotations
@@ -235,7 +235,7 @@ def _open(path: Path) -> h5py.File:
         raise DemoFileError(path, f"corrupt or truncated HDF5 file ({exc})") from None
 
 
-def _header(path: Path, f: h5py.File) -> dict[str, Any]:
+def _header(path: Path, f: h5py.File, task: str | None = None) -> dict[str, Any]:
     attrs = {k: _from_attr(v) for k, v in f.attrs.items()}
     if "schema_version" not in attrs:
         raise DemoFileError(path, "missing schema_version attribute")
@@ -249,32 +249,36 @@ def _header(path: Path, f: h5py.File) -> dict[str, Any]:
     units = task_spec(str(attrs["task"])).units
     if "units" in attrs and attrs["units"] != units:
         raise DemoFileError(path, f"units are {attrs['units']!r}, expected {units!r}")
+    if task is not None and attrs["task"] != task:
+        raise DemoFileError(path, f"demonstrations of task {attrs['task']!r}, but the run's task is {task!r}")
     return attrs
 
 
-def read_header(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """The validated root attributes of a demonstration file (see the module docstring)."""
+def read_header(path: str | os.PathLike[str], task: str | None = None) -> dict[str, Any]:
+    """The validated root attributes of a demonstration file (see the module docstring); with
+    `task`, `DemoFileError` if the file holds another task's demonstrations."""
     p = Path(path)
     with _open(p) as f:
         try:
-            return _header(p, f)
+            return _header(p, f, task)
         except DemoFileError:
             raise
         except (OSError, RuntimeError, KeyError, ValueError, TypeError) as exc:
             raise DemoFileError(p, f"corrupt or truncated HDF5 file ({exc})") from None
 
 
-def load_demos(path: str | os.PathLike[str]) -> list[Demonstration]:
+def load_demos(path: str | os.PathLike[str], task: str | None = None) -> list[Demonstration]:
     """Every demonstration in `path`, fully validated, in file order.
 
     Raises `DemoFileError` for a missing, non-HDF5, corrupt or truncated file, a wrong or
-    missing schema_version, an unknown task, a missing or empty `demos` group, or any frames
-    that are not (T >= 2, 7), not finite, or whose quaternions are not unit norm.
+    missing schema_version, an unknown task (or, given the run's `task`, another one than it),
+    units other than the task's, a missing or empty `demos` group, or any frames that are not
+    (T >= 2, 7), not finite, or whose quaternions are not unit norm.
     """
     p = Path(path)
     with _open(p) as f:
         try:
-            attrs = _header(p, f)
+            attrs = _header(p, f, task)
             task = str(attrs["task"])
             if "demos" not in f or not isinstance(f["demos"], h5py.Group):
                 raise DemoFileError(p, "missing 'demos' group")

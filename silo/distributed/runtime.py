@@ -91,7 +91,9 @@ def load_demo_positions(path: str | Path, task: str | None = None) -> list[np.nd
 
     `.npz` files (`save_demo_positions`) hold arrays `demo_0`, `demo_1`, ... read with
     `allow_pickle=False`; anything else is read with `silo.demos.format.load_demos` (the HDF5
-    files made by `silo demos generate`). Raises FileNotFoundError / ValueError naming the file.
+    files made by `silo demos generate`); given `task`, a file of another task, or one whose
+    embedding is not (T, the task's goal_dim), is refused. Raises FileNotFoundError / ValueError
+    (`DemoFileError`) naming the file.
     """
     p = Path(path)
     if not p.is_file():
@@ -103,11 +105,18 @@ def load_demo_positions(path: str | Path, task: str | None = None) -> list[np.nd
     else:
         from silo.demos.format import load_demos
         from silo.subgoals import demo_subgoals
+        from silo.tasks import task_spec
 
         demos = [
             demo_subgoals(task, d.frames) if task else np.asarray(d.positions, dtype=np.float32)
-            for d in load_demos(str(p))
+            for d in load_demos(str(p), task or None)
         ]
+        if task:
+            goal_dim = task_spec(task).goal_dim
+            for i, d in enumerate(demos):
+                if d.ndim != 2 or d.shape[1] != goal_dim:
+                    want = f"task {task!r} wants (T, {goal_dim})"
+                    raise ValueError(f"{p}: demonstration {i} embeds to shape {d.shape}, {want}")
     if not demos:
         raise ValueError(f"{p}: no demonstrations")
     for i, d in enumerate(demos):
