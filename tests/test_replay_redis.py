@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import socket
 import threading
@@ -40,7 +41,7 @@ def make_record(actor: int, seq: int, length: int = T, num_meta: int = 3, termin
     )
     meta = []
     for i in range(num_meta):
-        c = rng.normal(size=(W, GOAL)).astype(np.float32)
+        c = (0.05 * rng.normal(size=(W, GOAL))).astype(np.float32)  # demo frames: positions (m)
         m = (np.arange(W) < W - i % 2).astype(np.float32)
         meta.append(MetaTransition(obs[i], c, m, int(rng.integers(W)), -1.0 * i, obs[i + 1], c, m, i == num_meta - 1))
     return EpisodeRecord(actor, seq, low, meta, env_steps=length, policy_version=seq // 3)
@@ -295,6 +296,47 @@ def test_corrupt_entries_are_skipped_and_counted(redis_server: str, caplog: pyte
     small = EpisodeReplay(10, T, OBS - 1, GOAL, ACT, 0.05)
     other = RedisReplayMirror(redis_server, low_replay=small)
     assert other.sync() == 0 and other.rejected == 2 and other.corrupt == 3 and len(small) == 0
+
+
+def _garbled(rec: EpisodeRecord, where: str) -> EpisodeRecord:
+    """`rec` with one finite but impossible value (what a broken or hostile writer could store)."""
+    low, meta = rec.low, list(rec.meta)
+    if where == "next_cands":  # a candidate frame 1e30 m away
+        cands = meta[0].next_cands.copy()
+        cands[0, 0] = 1e30
+        meta[0] = dataclasses.replace(meta[0], next_cands=cands)
+    elif where == "action":  # outside the action space [-1, 1]
+        actions = low.actions.copy()
+        actions[3, 1] = 40.0
+        low = dataclasses.replace(low, actions=actions)
+    elif where == "achieved":  # the block 5 m from the table
+        achieved = low.achieved.copy()
+        achieved[2, 0] = 5.0
+        low = dataclasses.replace(low, achieved=achieved)
+    elif where == "obs":
+        obs = low.obs.copy()
+        obs[1, 7] = -3e8
+        low = dataclasses.replace(low, obs=obs)
+    return dataclasses.replace(rec, low=low, meta=meta)
+
+
+def test_out_of_bounds_entries_are_skipped_and_counted_as_corrupt(
+    redis_server: str, caplog: pytest.LogCaptureFixture
+) -> None:
+    """Finite garbage decodes, but the mirror checks the schema's bounds and counts it as corrupt."""
+    w = RedisReplayWriter(redis_server, capacity_episodes=100)
+    w.insert(make_record(0, 0))
+    for seq, where in enumerate(("next_cands", "action", "achieved", "obs"), start=1):
+        w.insert(_garbled(make_record(0, seq), where))
+    w.insert(make_record(0, 5))
+    mirror, low, meta, seen = mirror_for(redis_server)
+    with caplog.at_level(logging.WARNING, logger="silo.distributed.replay_redis"):
+        assert mirror.sync() == 2
+    assert [x.seq for x in seen] == [0, 5] and len(low) == 2 and len(meta) == 6
+    assert mirror.corrupt == 4 and mirror.rejected == 0 and mirror.counters()["corrupt"] == 4
+    messages = [rec.message for rec in caplog.records if "corrupt" in rec.message]
+    assert len(messages) == 4 and all("out of bounds" in m for m in messages)
+    assert np.abs(meta.state()["data.next_cands"]).max() < 10.0  # nothing of the garbage got in
 
 
 def test_wrong_password_is_refused(redis_proc: RedisProcess, redis_server: str) -> None:

@@ -18,7 +18,8 @@ retry it freely after a lost reply (redis-py does so on connection errors).
 
 `RedisReplayMirror.sync` follows the stream with XREAD from its last id, fetches the hashes in
 one pipeline, decodes, validates and adds them to the learner's in-memory `EpisodeReplay` /
-`MetaReplay`, then calls `on_episode(record)`. Corrupt entries are counted and skipped.
+`MetaReplay`, then calls `on_episode(record)`. Corrupt entries (undecodable, NaN/Inf, or with
+values outside the schema's bounds, `silo.distributed.replay_bounds`) are counted and skipped.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ import redis
 from redis.backoff import ExponentialBackoff
 from redis.retry import Retry
 
+from silo.distributed.replay_bounds import EpisodeBounds, bounds_for, episode_problem
 from silo.replay import EpisodeReplay, MetaReplay
 from silo.wire import EpisodeRecord, WireError, decode_episode, encode_episode
 
@@ -360,7 +362,10 @@ class RedisReplayMirror:
     oldest stored episode (for a learner restarted with empty replays).
 
     Counters: `synced` episodes added, `env_steps`, `bytes` of encoded fields read; `corrupt`
-    entries that failed to decode (`WireError`) or do not match their stream entry;
+    entries that failed to decode (`WireError`: bad bytes, NaN/Inf), do not match their stream
+    entry, or hold values outside `bounds` (positions outside the workspace, actions outside the
+    action space, floats beyond `EpisodeBounds.value_abs_max`; default `bounds_for(None)`, the
+    bounds every task meets);
     `rejected` episodes that decode but do not fit the replays' shapes; `missing` entries whose
     hash was trimmed between XREAD and the fetch; `missed` episodes trimmed from the stream
     before this mirror read them (gaps in `n`). The last two are non-zero only when the mirror
@@ -380,6 +385,7 @@ class RedisReplayMirror:
         client: redis.Redis | None = None,
         socket_timeout_s: float = 30.0,
         retries: int = 8,
+        bounds: EpisodeBounds | None = None,
     ) -> None:
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, not {batch_size}")
@@ -387,6 +393,7 @@ class RedisReplayMirror:
         self.keys = ReplayKeys(key_prefix)
         self.low_replay, self.meta_replay, self.on_episode = low_replay, meta_replay, on_episode
         self.batch_size = batch_size
+        self.bounds = bounds if bounds is not None else bounds_for(None)
         self._r = (
             client if client is not None else connect(url, password, socket_timeout_s=socket_timeout_s, retries=retries)
         )
@@ -492,6 +499,9 @@ class RedisReplayMirror:
             rec = decode_episode(h)  # type: ignore[arg-type]
             if rec.actor_id != _int(entry.get(b"actor"), -1) or rec.seq != _int(entry.get(b"seq"), -1):
                 raise WireError(f"header says ({rec.actor_id}, {rec.seq}), stream entry says {key}")
+            out_of_bounds = episode_problem(rec, self.bounds)
+            if out_of_bounds is not None:
+                raise WireError(out_of_bounds)
         except (WireError, ValueError) as exc:
             self.corrupt += 1
             log.warning("replay entry %s skipped: corrupt episode: %s", key, exc)
