@@ -1,7 +1,8 @@
 """Checkpoints: everything needed to resume a run exactly, written atomically.
 
 Layout of `<run>/checkpoint/`:
-- `weights.safetensors`: every parameter and buffer (including target networks, normalisers);
+- `weights.safetensors`: every parameter and buffer (including target networks, normalisers),
+  with the digest of its tensors that loading verifies (`silo.weights_file`);
 - `optim.pt`: optimiser states and the torch RNG (read back with `weights_only=True`);
 - `replay.npz`: both replays as plain arrays (`allow_pickle=False`);
 - `state.json`: counters and the numpy RNG state; `config.json`: the run's `TrainConfig`;
@@ -23,10 +24,10 @@ from typing import Any
 import numpy as np
 import torch
 from safetensors import safe_open
-from safetensors.torch import load_file, save_file
 
 from silo.agent import SiloAgent
 from silo.config import TrainConfig
+from silo.weights_file import WeightsFileError, load_tensors, save_tensors
 
 WEIGHTS = "weights.safetensors"
 CONFIG = "config.json"
@@ -76,7 +77,7 @@ def save_checkpoint(
     def write(tmp: Path) -> None:
         for name, write_dir in (extra_dirs or {}).items():
             write_dir(tmp / name)
-        save_file(agent.weights(), str(tmp / WEIGHTS))
+        save_tensors(agent.weights(), tmp / WEIGHTS)
         torch.save(agent.optimizer_state(), tmp / "optim.pt")
         arrays = {f"low.{k}": v for k, v in agent.low_replay.state().items()}
         arrays.update({f"meta.{k}": v for k, v in agent.meta_replay.state().items()})
@@ -91,7 +92,7 @@ def save_release(agent: SiloAgent, final: Path, info: dict[str, Any]) -> None:
     """Small inference-only release: config, actor + meta Q weights, and a README-able info."""
 
     def write(tmp: Path) -> None:
-        save_file(agent.inference_weights(), str(tmp / WEIGHTS))
+        save_tensors(agent.inference_weights(), tmp / WEIGHTS)
         (tmp / CONFIG).write_text(json.dumps(agent.cfg.to_dict(), indent=2))
         (tmp / "info.json").write_text(json.dumps(info, indent=2))
 
@@ -122,9 +123,9 @@ def read_state(path: Path) -> dict[str, Any]:
 def load_weights(agent: SiloAgent, path: Path) -> None:
     """Load full or inference-only weights into `agent` (the missing training parts stay as built)."""
     try:
-        weights = load_file(str(path / WEIGHTS))
-    except Exception as exc:  # safetensors raises several types for a bad file
-        raise CheckpointError(path / WEIGHTS, f"unreadable weights: {exc}") from exc
+        weights = load_tensors(path / WEIGHTS)
+    except WeightsFileError as exc:  # unreadable, or its tensors do not match their digest
+        raise CheckpointError(exc.path, exc.problem) from exc
     full = any(k.startswith("low.critic.") for k in weights)
     try:
         agent.load_weights(weights, strict=full)
@@ -169,7 +170,11 @@ def init_from_weights(agent: SiloAgent, source: str | Path) -> Path:
     """
     file = init_weights_file(source)
     try:
-        agent.load_weights(load_file(str(file)), strict=True)
+        weights = load_tensors(file)
+    except WeightsFileError as exc:
+        raise CheckpointError(exc.path, exc.problem) from exc
+    try:
+        agent.load_weights(weights, strict=True)
     except RuntimeError as exc:
         problem = f"weights do not fit this run's networks (config field 'init_weights'): {exc}"
         raise CheckpointError(file, problem) from exc

@@ -3,7 +3,8 @@
 The replay lives in Redis; a restarted learner rebuilds its in-memory copy from there
 (`services.learner`), so `<run>/checkpoint/` holds:
 
-- `weights.safetensors`: every parameter and buffer (target networks, normalisers included);
+- `weights.safetensors`: every parameter and buffer (target networks, normalisers included),
+  with its tensors' digest (`silo.weights_file`);
 - `optim.pt`: optimiser states and the torch RNG (read back with `weights_only=True`);
 - `state.json`: `SiloAgent.counters()` plus the learner's extra state (`mirror`: the Redis
   mirror's position `RedisReplayMirror.state()`, `limiter`: `SampleToInsertRatio.state()`,
@@ -23,10 +24,10 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from safetensors.torch import save_file
 
 from silo.agent import SiloAgent
 from silo.checkpoint import CONFIG, WEIGHTS, CheckpointError, _write_dir, load_weights
+from silo.weights_file import save_tensors
 
 STATE = "state.json"
 OPTIM = "optim.pt"
@@ -36,7 +37,7 @@ def save_learner_checkpoint(agent: SiloAgent, final: Path, extra: dict[str, Any]
     """Write weights, optimiser state, counters + `extra` (JSON-able) and config to `final`, atomically."""
 
     def write(tmp: Path) -> None:
-        save_file(agent.weights(), str(tmp / WEIGHTS))
+        save_tensors(agent.weights(), tmp / WEIGHTS)
         torch.save(agent.optimizer_state(), tmp / OPTIM)
         (tmp / STATE).write_text(json.dumps({**agent.counters(), **extra}))
         (tmp / CONFIG).write_text(json.dumps(agent.cfg.to_dict(), indent=2))

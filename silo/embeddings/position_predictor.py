@@ -29,7 +29,6 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch
-from safetensors.torch import load_file, save
 
 from silo.embeddings.dataset import (
     IMAGE_SIZE,
@@ -40,6 +39,7 @@ from silo.embeddings.dataset import (
     load_frames,
     load_many,
 )
+from silo.weights_file import load_tensors, tensors_bytes
 
 FORMAT = "silo-position-predictor"
 FORMAT_VERSION = 1
@@ -423,7 +423,7 @@ def save_predictor(predictor: PositionPredictor, out_dir: str | Path) -> None:
         "normaliser": predictor.normaliser.to_dict(),
         "metrics": predictor.metrics,
     }
-    atomic_write(out / WEIGHTS_FILE, lambda f: f.write(save(state)))
+    atomic_write(out / WEIGHTS_FILE, lambda f: f.write(tensors_bytes(state)))
     atomic_write(out / META_FILE, lambda f: f.write((json.dumps(meta, indent=2) + "\n").encode()))
 
 
@@ -447,8 +447,8 @@ def load_predictor(path: str | Path) -> PositionPredictor:
         camera = CameraSpec.from_json(json.dumps(meta["camera"]))
     except (ValueError, KeyError, TypeError) as exc:
         raise ValueError(f"{meta_path}: not a position predictor description ({exc})") from exc
+    state = load_tensors(weights_path)  # WeightsFileError (a ValueError) for a corrupt file
     try:
-        state = load_file(str(weights_path))
         model.load_state_dict(state, strict=True)
     except (RuntimeError, OSError, ValueError) as exc:
         raise ValueError(f"{weights_path}: weights do not fit the network in {meta_path.name} ({exc})") from exc
