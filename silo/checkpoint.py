@@ -8,7 +8,9 @@ Layout of `<run>/checkpoint/`:
 - `state.json`: counters and the numpy RNG state; `config.json`: the run's `TrainConfig`;
 - `embedding/` (`EMBEDDING_DIR`; runs that refresh their position predictor only): `silo.embeddings.refresh`.
 A checkpoint is written into a temporary sibling folder and renamed into place, so a crash
-leaves either the old checkpoint or the new one, never a mix.
+leaves either the old checkpoint or the new one, never a mix. It is private to the user: the
+checkpoint folder and the run folder holding it 0700, its files 0600 (a release is published
+data, with ordinary modes).
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ from safetensors import safe_open
 
 from silo.agent import SiloAgent
 from silo.config import TrainConfig
+from silo.private_files import make_private_dir, make_private_tree
 from silo.weights_file import WeightsFileError, load_tensors, save_tensors
 
 WEIGHTS = "weights.safetensors"
@@ -40,16 +43,27 @@ class CheckpointError(ValueError):
         super().__init__(f"{path}: {problem}")
 
 
-def _write_dir(final: Path, write: Any) -> None:
-    final.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", dir=final.parent))
+def _write_dir(final: Path, write: Any, private: bool = True) -> None:
+    """Fill a temporary sibling of `final` with `write(tmp)` and swap it in atomically.
+
+    `private` (a checkpoint: the run's state): `final` 0700, its files 0600, and the folder
+    holding it (the run folder) 0700 (`silo.private_files`). Otherwise (a release: published
+    data) ordinary modes from the umask."""
+    if private:
+        make_private_dir(final.parent)
+    else:
+        final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", dir=final.parent))  # 0700
     try:
         write(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes 0700; a checkpoint is ordinary data
-        for f in tmp.rglob("*"):
-            os.chmod(f, (0o777 if f.is_dir() else 0o666) & ~umask)
+        if private:
+            make_private_tree(tmp)
+        else:
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(tmp, 0o777 & ~umask)
+            for f in tmp.rglob("*"):
+                os.chmod(f, (0o777 if f.is_dir() else 0o666) & ~umask)
         old = final.with_name(final.name + ".old")
         if final.exists():
             if old.exists():
@@ -96,7 +110,7 @@ def save_release(agent: SiloAgent, final: Path, info: dict[str, Any]) -> None:
         (tmp / CONFIG).write_text(json.dumps(agent.cfg.to_dict(), indent=2))
         (tmp / "info.json").write_text(json.dumps(info, indent=2))
 
-    _write_dir(final, write)
+    _write_dir(final, write, private=False)
 
 
 def read_config(path: Path) -> TrainConfig:

@@ -7,6 +7,9 @@ cleanly (SIGTERM: Redis flushes and fsyncs the AOF before it exits), killed (SIG
 what survives depends on `appendfsync`, see docs/replay.md), and restarted on the same port
 and data dir, which replays the AOF.
 
+The data dir is private to the user (0700, every file in it 0600, the server runs with umask
+0077), since the AOF holds every stored episode in the clear.
+
 Requires Redis >= 7 (multi-part AOF in `dir/appendonlydir`, `#!lua` script flags).
 """
 
@@ -22,6 +25,8 @@ from pathlib import Path
 from typing import Literal
 
 import redis
+
+from silo.private_files import FILE_MODE, PRIVATE_UMASK, make_private_dir, make_private_tree
 
 AppendFsync = Literal["always", "everysec", "no"]
 
@@ -39,6 +44,17 @@ def _free_port() -> int:
 def redis_server_binary() -> str | None:
     """Path of the `redis-server` binary (`$REDIS_SERVER`, else `$PATH`), or None."""
     return os.environ.get("REDIS_SERVER") or shutil.which("redis-server")
+
+
+def _make_data_private(data: Path) -> None:
+    """The data dir 0700, and the server's files in it (AOF folder, log, config, RDB) private."""
+    make_private_dir(data)
+    for name in ("appendonlydir", "redis.log", "dump.rdb", *(p.name for p in data.glob("redis-*.conf"))):
+        path = data / name
+        if path.is_dir() and not path.is_symlink():
+            make_private_tree(path)
+        elif path.is_file() and not path.is_symlink():
+            os.chmod(path, FILE_MODE)
 
 
 class RedisProcess:
@@ -80,6 +96,7 @@ class RedisProcess:
         """Launch the server and block until PING succeeds (or raise `RedisStartError`)."""
         if self.alive():
             raise RuntimeError(f"redis-server on port {self.port} is already running")
+        _make_data_private(self.dir)  # files of an earlier server (or an older silo) included
         self.proc = subprocess.Popen(
             [self.binary, str(self.conf)],
             cwd=self.dir,
@@ -87,6 +104,7 @@ class RedisProcess:
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
             start_new_session=self.new_session,
+            umask=PRIVATE_UMASK,  # the AOF, its manifest and the log are born 0600, appendonlydir 0700
         )
         deadline = time.monotonic() + timeout_s
         client = self.client(socket_connect_timeout=0.5, socket_timeout=1.0, retry_on_error=[])
@@ -173,8 +191,7 @@ def start_local_redis(
         raise RedisStartError("redis-server not found (install it or set $REDIS_SERVER)")
     if appendfsync not in ("always", "everysec", "no"):
         raise ValueError(f"appendfsync must be always, everysec or no, not {appendfsync!r}")
-    data = Path(dir).resolve()
-    data.mkdir(parents=True, exist_ok=True)
+    data = make_private_dir(Path(dir).resolve())
     attempts = 3 if port == 0 else 1
     last: Exception | None = None
     for _ in range(attempts):
