@@ -1,13 +1,16 @@
 """Checkpoints: everything needed to resume a run exactly, written atomically.
 
 Layout of `<run>/checkpoint/`:
-- `weights.safetensors`: every parameter and buffer (including target networks, normalisers);
+- `weights.safetensors`: every parameter and buffer (including target networks, normalisers),
+  with the digest of its tensors that loading verifies (`silo.weights_file`);
 - `optim.pt`: optimiser states and the torch RNG (read back with `weights_only=True`);
 - `replay.npz`: both replays as plain arrays (`allow_pickle=False`);
 - `state.json`: counters and the numpy RNG state; `config.json`: the run's `TrainConfig`;
 - `embedding/` (`EMBEDDING_DIR`; runs that refresh their position predictor only): `silo.embeddings.refresh`.
 A checkpoint is written into a temporary sibling folder and renamed into place, so a crash
-leaves either the old checkpoint or the new one, never a mix.
+leaves either the old checkpoint or the new one, never a mix. It is private to the user: the
+checkpoint folder and the run folder holding it 0700, its files 0600 (a release is published
+data, with ordinary modes).
 """
 
 from __future__ import annotations
@@ -23,10 +26,11 @@ from typing import Any
 import numpy as np
 import torch
 from safetensors import safe_open
-from safetensors.torch import load_file, save_file
 
 from silo.agent import SiloAgent
 from silo.config import TrainConfig
+from silo.private_files import make_private_dir, make_private_tree
+from silo.weights_file import WeightsFileError, load_tensors, save_tensors
 
 WEIGHTS = "weights.safetensors"
 CONFIG = "config.json"
@@ -39,16 +43,27 @@ class CheckpointError(ValueError):
         super().__init__(f"{path}: {problem}")
 
 
-def _write_dir(final: Path, write: Any) -> None:
-    final.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", dir=final.parent))
+def _write_dir(final: Path, write: Any, private: bool = True) -> None:
+    """Fill a temporary sibling of `final` with `write(tmp)` and swap it in atomically.
+
+    `private` (a checkpoint: the run's state): `final` 0700, its files 0600, and the folder
+    holding it (the run folder) 0700 (`silo.private_files`). Otherwise (a release: published
+    data) ordinary modes from the umask."""
+    if private:
+        make_private_dir(final.parent)
+    else:
+        final.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", dir=final.parent))  # 0700
     try:
         write(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o777 & ~umask)  # mkdtemp makes 0700; a checkpoint is ordinary data
-        for f in tmp.rglob("*"):
-            os.chmod(f, (0o777 if f.is_dir() else 0o666) & ~umask)
+        if private:
+            make_private_tree(tmp)
+        else:
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(tmp, 0o777 & ~umask)
+            for f in tmp.rglob("*"):
+                os.chmod(f, (0o777 if f.is_dir() else 0o666) & ~umask)
         old = final.with_name(final.name + ".old")
         if final.exists():
             if old.exists():
@@ -76,7 +91,7 @@ def save_checkpoint(
     def write(tmp: Path) -> None:
         for name, write_dir in (extra_dirs or {}).items():
             write_dir(tmp / name)
-        save_file(agent.weights(), str(tmp / WEIGHTS))
+        save_tensors(agent.weights(), tmp / WEIGHTS)
         torch.save(agent.optimizer_state(), tmp / "optim.pt")
         arrays = {f"low.{k}": v for k, v in agent.low_replay.state().items()}
         arrays.update({f"meta.{k}": v for k, v in agent.meta_replay.state().items()})
@@ -91,11 +106,11 @@ def save_release(agent: SiloAgent, final: Path, info: dict[str, Any]) -> None:
     """Small inference-only release: config, actor + meta Q weights, and a README-able info."""
 
     def write(tmp: Path) -> None:
-        save_file(agent.inference_weights(), str(tmp / WEIGHTS))
+        save_tensors(agent.inference_weights(), tmp / WEIGHTS)
         (tmp / CONFIG).write_text(json.dumps(agent.cfg.to_dict(), indent=2))
         (tmp / "info.json").write_text(json.dumps(info, indent=2))
 
-    _write_dir(final, write)
+    _write_dir(final, write, private=False)
 
 
 def resolve_checkpoint(path: Path) -> Path:
@@ -130,9 +145,9 @@ def read_state(path: Path) -> dict[str, Any]:
 def load_weights(agent: SiloAgent, path: Path) -> None:
     """Load full or inference-only weights into `agent` (the missing training parts stay as built)."""
     try:
-        weights = load_file(str(path / WEIGHTS))
-    except Exception as exc:  # safetensors raises several types for a bad file
-        raise CheckpointError(path / WEIGHTS, f"unreadable weights: {exc}") from exc
+        weights = load_tensors(path / WEIGHTS)
+    except WeightsFileError as exc:  # unreadable, or its tensors do not match their digest
+        raise CheckpointError(exc.path, exc.problem) from exc
     full = any(k.startswith("low.critic.") for k in weights)
     try:
         agent.load_weights(weights, strict=full)
@@ -177,7 +192,11 @@ def init_from_weights(agent: SiloAgent, source: str | Path) -> Path:
     """
     file = init_weights_file(source)
     try:
-        agent.load_weights(load_file(str(file)), strict=True)
+        weights = load_tensors(file)
+    except WeightsFileError as exc:
+        raise CheckpointError(exc.path, exc.problem) from exc
+    try:
+        agent.load_weights(weights, strict=True)
     except RuntimeError as exc:
         problem = f"weights do not fit this run's networks (config field 'init_weights'): {exc}"
         raise CheckpointError(file, problem) from exc
