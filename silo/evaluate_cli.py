@@ -56,7 +56,7 @@ def run_eval(
         cfg = dataclasses.replace(cfg, embedding_weights=str(refreshed))
     torch.set_num_threads(cfg.torch_threads)
     demos_file = demos or cfg.eval_demos
-    demo_list = load_demos(demos_file)
+    demo_list = load_demos(demos_file, cfg.task)
     if num is not None:
         if num <= 0:
             raise ValueError(f"--num must be > 0 (got {num})")

@@ -36,6 +36,7 @@ from silo.embeddings import wrap_env
 from silo.envs import make_task
 from silo.evaluate import evaluate
 from silo.metrics_csv import EVAL_FIGURES, append_row, eval_row, train_figures
+from silo.private_files import make_private_dir
 from silo.rollout import rollout
 
 if TYPE_CHECKING:
@@ -140,10 +141,10 @@ def train(
         from silo.demos.format import load_demos
         from silo.subgoals import demo_subgoals
 
-        train_demos = train_demos or [demo_subgoals(cfg.task, d.frames) for d in load_demos(cfg.train_demos)]
-        eval_demos = eval_demos or [demo_subgoals(cfg.task, d.frames) for d in load_demos(cfg.eval_demos)]
+        train_demos = train_demos or [demo_subgoals(cfg.task, d.frames) for d in load_demos(cfg.train_demos, cfg.task)]
+        eval_demos = eval_demos or [demo_subgoals(cfg.task, d.frames) for d in load_demos(cfg.eval_demos, cfg.task)]
     env = wrap_env(make_task(cfg.task), cfg) if env is None else env
-    out.mkdir(parents=True, exist_ok=True)
+    make_private_dir(out)
     agent = SiloAgent.for_env(cfg, env)
     ckpt = out / "checkpoint"
     if resume:

@@ -53,3 +53,23 @@ def test_a_demo_file_in_other_units_is_refused(pick_file: Path) -> None:
         f.attrs["units"] = "cm"
     with pytest.raises(DemoFileError, match=r"units are 'cm', expected 'm'"):
         load_demo_positions(pick_file, "pick-and-place")
+
+
+def test_silo_train_and_eval_refuse_another_task_s_demos(pick_file: Path, tmp_path: Path) -> None:
+    """The local runner and `silo eval` check the demo file against the run's task (exit 2, one line)."""
+    import subprocess
+    import sys
+
+    train = [sys.executable, "-m", "services.cli", "train", "--task", "obstacle-push", "--steps", "100"]
+    train += ["--train-demos", str(pick_file), "--eval-demos", str(pick_file), "--out", str(tmp_path / "run")]
+    done = subprocess.run(train, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 2, done.stderr[-2000:]
+    lines = [ln for ln in done.stderr.splitlines() if ln.startswith("error:")]
+    assert len(lines) == 1 and "'pick-and-place'" in lines[0] and "'obstacle-push'" in lines[0], done.stderr
+    assert not (tmp_path / "run" / "checkpoint").exists()
+
+    release = Path(__file__).resolve().parents[1] / "results" / "obstacle-push"
+    ev = [sys.executable, "-m", "services.cli", "eval", "--checkpoint", str(release), "--demos", str(pick_file)]
+    done = subprocess.run(ev, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 2, done.stderr[-2000:]
+    assert "'pick-and-place'" in done.stderr and "'obstacle-push'" in done.stderr
