@@ -1,10 +1,24 @@
-"""The run's Ray: a local instance or a cluster joined, and what the driver reads from it."""
+"""The run's Ray: a local instance or a cluster joined, and what the driver reads from it.
+
+A local Ray (the embedded default) stays on loopback:
+
+- Loopback: Ray's servers (GCS, raylet and object manager, every worker's core-worker gRPC
+  server, the dashboard head and agent, the runtime-env agent, the metrics exporters) bind the
+  node's IP, and ray.init turns `_node_ip_address="127.0.0.1"` into the host's outward IP
+  (`resolve_ip_for_localhost`), which leaves most of them on every interface. Ray takes
+  127.0.0.1 as the node IP only when it is told it is not a cluster node
+  (`RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0`, its setting for one-machine Ray on macOS / Windows):
+  then every one of them binds 127.0.0.1. `start_ray` sets it while the local Ray starts; the
+  processes Ray starts inherit it.
+"""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import threading
+from collections.abc import Iterator
 
 from services.driver.options import DistributedOptions
 from services.driver.project import ROOT
@@ -32,14 +46,15 @@ def start_ray(opts: DistributedOptions) -> bool:
         path = os.environ.get("PYTHONPATH", "")
         if str(ROOT) not in path.split(os.pathsep):
             os.environ["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), path) if p)
-        ray.init(
-            address="local",  # a new local instance, never a cluster some earlier `ray start` left behind
-            num_cpus=max(os.cpu_count() or 1, opts.actors + int(opts.evaluator)),
-            include_dashboard=False,
-            log_to_driver=False,
-            configure_logging=False,
-            _node_ip_address="127.0.0.1",  # the embedded default stays on loopback
-        )
+        with loopback_node():
+            ray.init(
+                address="local",  # a new local instance, never a cluster some earlier `ray start` left behind
+                num_cpus=max(os.cpu_count() or 1, opts.actors + int(opts.evaluator)),
+                include_dashboard=False,
+                log_to_driver=False,
+                configure_logging=False,
+                _node_ip_address="127.0.0.1",
+            )
         return True
     finally:
         if saved is not None:  # None: off the main thread, or a handler not set from Python
@@ -68,3 +83,30 @@ def actor_cpus(opts: DistributedOptions) -> float:
     total = float(ray.cluster_resources().get("CPU", 1.0))
     wanted = opts.actors + int(opts.evaluator)
     return round(min(1.0, total / max(wanted, 1)), 3)
+
+
+NOT_A_CLUSTER_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+"""Ray's switch that makes a node take 127.0.0.1 as its IP ("0": a one-machine Ray)."""
+
+
+@contextlib.contextmanager
+def loopback_node() -> Iterator[None]:
+    """While a local Ray starts: Ray's node IP is 127.0.0.1, so every server it starts binds
+    loopback (see the module docstring). Sets `RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0` in the
+    environment (the processes Ray starts read it there) and in Ray's constants (read when `ray`
+    was imported); both are put back afterwards, so a cluster joined later in this process is
+    joined with its node IP."""
+    from ray._private import ray_constants
+
+    saved_env = os.environ.get(NOT_A_CLUSTER_ENV)
+    saved_const = ray_constants.ENABLE_RAY_CLUSTER
+    os.environ[NOT_A_CLUSTER_ENV] = "0"
+    ray_constants.ENABLE_RAY_CLUSTER = False
+    try:
+        yield
+    finally:
+        ray_constants.ENABLE_RAY_CLUSTER = saved_const
+        if saved_env is None:
+            os.environ.pop(NOT_A_CLUSTER_ENV, None)
+        else:
+            os.environ[NOT_A_CLUSTER_ENV] = saved_env
