@@ -1,10 +1,12 @@
 """The embedded distributed run (`python -m services.train`, a local Ray) keeps every server on
-loopback: one real run with 2 actors and the evaluator, its
+loopback and Ray's state files private: one real run with 2 actors and the evaluator, its
 process tree (driver, Ray's GCS, raylet, agents, dashboard, workers, actors, the learner, the
 redis-server) read from /proc while the actors run."""
 
 from __future__ import annotations
 
+import os
+import stat
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +25,8 @@ from test_distributed import (
     needs_redis,
     wait_for,
 )
+
+from services.driver.ray_cluster import ray_temp_dir
 
 NOT_LOOPBACK_ALLOWED: dict[str, str] = {}
 """Process name -> why it may listen beyond loopback in the embedded default (none may)."""
@@ -102,3 +106,45 @@ def test_every_listening_socket_of_an_embedded_run_is_on_loopback(running_tree: 
     assert sum(s.name.startswith("ray::") for s in socks) >= ACTORS + 1, [str(s) for s in socks]
     wide = [s for s in socks if not s.loopback and s.name not in NOT_LOOPBACK_ALLOWED]
     assert not wide, "listening beyond loopback:\n" + "\n".join(map(str, wide))
+
+
+@needs_redis
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_ray_temp_dir_of_an_embedded_run_is_private(running_tree: RunningTree) -> None:
+    """Ray's session (sockets, logs, spilled objects) lives below a 0700 folder of the user, not in
+    the world-writable /tmp/ray, and its Unix socket paths fit the 107-byte limit."""
+    private = ray_temp_dir().parent
+    st = os.lstat(private)
+    assert stat.S_ISDIR(st.st_mode) and st.st_uid == os.getuid()
+    assert stat.S_IMODE(st.st_mode) == 0o700, oct(st.st_mode)
+    sessions = {
+        a.split("=", 1)[1]
+        for args in running_tree.cmdlines.values()
+        for a in args
+        if a.startswith(("--session_dir=", "--session-dir="))
+    }
+    assert sessions, "no Ray process names its session dir"
+    for session in sessions:
+        assert Path(session).resolve().is_relative_to(private), (session, private)
+        sockets = Path(session) / "sockets"
+        assert all(len(str(p)) <= 107 for p in sockets.iterdir()), list(sockets.iterdir())
+
+
+def test_ray_temp_dir_is_made_private_and_refuses_a_foreign_one(tmp_path: Path) -> None:
+    """`ray_temp_dir` creates its folder 0700 under any umask, tightens one of the user's that
+    is wider, and refuses a symlink in its place."""
+    old = os.umask(0o000)
+    try:
+        got = ray_temp_dir(tmp_path)
+    finally:
+        os.umask(old)
+    assert got.parent.parent == tmp_path and stat.S_IMODE(os.lstat(got.parent).st_mode) == 0o700
+    os.chmod(got.parent, 0o777)
+    assert ray_temp_dir(tmp_path) == got and stat.S_IMODE(os.lstat(got.parent).st_mode) == 0o700
+    other = tmp_path / "elsewhere"
+    other.mkdir()
+    os.rmdir(got.parent)
+    os.symlink(other, got.parent)
+    with pytest.raises(RuntimeError, match="is a symlink or not a folder"):
+        ray_temp_dir(tmp_path)

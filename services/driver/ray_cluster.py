@@ -1,6 +1,6 @@
 """The run's Ray: a local instance or a cluster joined, and what the driver reads from it.
 
-A local Ray (the embedded default) stays on loopback:
+A local Ray (the embedded default) stays on loopback and keeps its files private:
 
 - Loopback: Ray's servers (GCS, raylet and object manager, every worker's core-worker gRPC
   server, the dashboard head and agent, the runtime-env agent, the metrics exporters) bind the
@@ -10,6 +10,10 @@ A local Ray (the embedded default) stays on loopback:
   (`RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0`, its setting for one-machine Ray on macOS / Windows):
   then every one of them binds 127.0.0.1. `start_ray` sets it while the local Ray starts; the
   processes Ray starts inherit it.
+- Files: Ray makes its temp dir and session folders 0777 (sockets, logs, spilled objects). The
+  local Ray's temp dir is `ray_temp_dir()`, `<tmp>/silo-<uid>/ray`, inside a 0700 folder of the
+  user, so no one else can reach what is below it. The path stays short: Unix socket paths
+  (`<temp>/session_<date>_<pid>/sockets/plasma_store`) are limited to 107 bytes.
 """
 
 from __future__ import annotations
@@ -17,8 +21,11 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
+import stat
+import tempfile
 import threading
 from collections.abc import Iterator
+from pathlib import Path
 
 from services.driver.options import DistributedOptions
 from services.driver.project import ROOT
@@ -54,6 +61,7 @@ def start_ray(opts: DistributedOptions) -> bool:
                 log_to_driver=False,
                 configure_logging=False,
                 _node_ip_address="127.0.0.1",
+                _temp_dir=str(ray_temp_dir()),
             )
         return True
     finally:
@@ -88,6 +96,9 @@ def actor_cpus(opts: DistributedOptions) -> float:
 NOT_A_CLUSTER_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
 """Ray's switch that makes a node take 127.0.0.1 as its IP ("0": a one-machine Ray)."""
 
+MAX_TEMP_DIR_CHARS = 40
+"""Longest `ray_temp_dir()`: Ray's socket paths add ~62 characters to it, the limit is 107."""
+
 
 @contextlib.contextmanager
 def loopback_node() -> Iterator[None]:
@@ -110,3 +121,24 @@ def loopback_node() -> Iterator[None]:
             os.environ.pop(NOT_A_CLUSTER_ENV, None)
         else:
             os.environ[NOT_A_CLUSTER_ENV] = saved_env
+
+
+def ray_temp_dir(base: str | os.PathLike[str] | None = None) -> Path:
+    """The local Ray's temp dir, `<base>/silo-<uid>/ray` (`base`: the system's temp folder, or
+    /tmp when that path is too long for Ray's socket paths); `silo-<uid>` is created 0700, or
+    tightened to 0700 when it is the user's already. Raises RuntimeError when `silo-<uid>` is a
+    symlink, not a folder, or another user's."""
+    root = Path(base) if base is not None else Path(tempfile.gettempdir())
+    private = root / f"silo-{os.getuid()}"
+    if base is None and len(str(private / "ray")) > MAX_TEMP_DIR_CHARS:
+        private = Path("/tmp") / private.name
+    with contextlib.suppress(FileExistsError):
+        private.mkdir(mode=0o700)
+    st = os.lstat(private)
+    if stat.S_ISLNK(st.st_mode) or not stat.S_ISDIR(st.st_mode):
+        raise RuntimeError(f"Ray's temp folder {private} is a symlink or not a folder; remove it")
+    if st.st_uid != os.getuid():
+        raise RuntimeError(f"Ray's temp folder {private} belongs to uid {st.st_uid}, not to this user; remove it")
+    if stat.S_IMODE(st.st_mode) != 0o700:
+        os.chmod(private, 0o700)
+    return private / "ray"
