@@ -64,6 +64,7 @@ bench: setup
 	$(BIN)/python bench/grpc_latency.py
 	$(BIN)/python bench/replay_insert.py
 	$(BIN)/python bench/distributed_speed.py
+	$(BIN)/python bench/actor_memory.py
 
 # The generated docs: docs/runs.md (results/**/info.json), docs/performance.md (bench/results),
 # Table 1 in docs/results.md (results/runs). `make bench` refreshes bench/results first.

@@ -178,6 +178,23 @@ def distributed_speed(d: dict[str, Any]) -> list[Row]:
     ]
 
 
+def actor_memory(d: dict[str, Any]) -> list[Row]:
+    m = d["per_actor_mean"]
+    bare = d["bare_ray_actor"]
+    return [
+        (
+            f"rollout actor memory ({d['task']}, after {d['episodes']} episodes; MB per actor)",
+            f"RSS {m['rss_mb']['after_lean_true']}, PSS {m['pss_mb']['after_lean_true']}, "
+            f"USS {m['uss_mb']['after_lean_true']} (`lean`, the default)",
+            f"`lean=False`: RSS {m['rss_mb']['before_lean_false']}, PSS {m['pss_mb']['before_lean_false']}, "
+            f"USS {m['uss_mb']['before_lean_false']}; a bare Ray actor RSS {bare['rss_mb']}",
+            f"{m['rss_mb']['after_lean_true'] / m['rss_mb']['before_lean_false']:.2f} (RSS), "
+            f"{m['uss_mb']['after_lean_true'] / m['uss_mb']['before_lean_false']:.2f} (USS)",
+            "-",
+        )
+    ]
+
+
 BENCHES: dict[str, Callable[[dict[str, Any]], list[Row]]] = {
     "env_speed": env_speed,
     "learner_speed": learner_speed,
@@ -186,6 +203,7 @@ BENCHES: dict[str, Callable[[dict[str, Any]], list[Row]]] = {
     "grpc_latency": grpc_latency,
     "replay_insert": replay_insert,
     "distributed_speed": distributed_speed,
+    "actor_memory": actor_memory,
 }
 """Each benchmark in `make bench` order: the rows its `bench/results/<name>.json` gives."""
 
@@ -234,10 +252,43 @@ def render(results: Path) -> str:
         out.append(
             f"| {e['bench']} | {e['date']} | {e['conditions']} | {e['figure']} | {e['baseline']} | {e['ratio']} |"
         )
+    actor = results / "actor_memory.json"
+    if actor.is_file():
+        out += ["", "## What a rollout actor's memory is made of", ""] + actor_memory_notes(
+            json.loads(actor.read_text())
+        )
     learner = results / "learner_speed.json"
     if learner.is_file():
         out += ["", "## Why the learner ratio needs a second process", ""] + notes(json.loads(learner.read_text()))
     return "\n".join(out) + "\n"
+
+
+def actor_memory_notes(d: dict[str, Any]) -> list[str]:
+    """The parts of an actor's RSS (`bench/actor_memory.py`'s probe, one Ray worker) and what `lean` cuts."""
+    bare = d["bare_ray_actor"]
+    m = d["per_actor_mean"]
+    out = [
+        f"RSS added by each part, built one after another in one Ray worker (a bare Ray actor holds RSS "
+        f"{bare['rss_mb']} MB, USS {bare['uss_mb']} MB):",
+        "",
+        "| part | RSS added (MB) | RSS (MB) |",
+        "|---|---|---|",
+    ]
+    out += [f"| {p['part']} | {p['rss_added_mb']:+.1f} | {p['rss_mb']} |" for p in d["parts_in_a_ray_worker"]]
+    out += [
+        "",
+        f"`RolloutWorker(lean=True)` (the default) against `lean=False`, {d['actors_per_group']} actors each, after "
+        f"{d['episodes']} episodes: RSS {m['rss_mb']['before_lean_false']} -> {m['rss_mb']['after_lean_true']} MB, "
+        f"PSS {m['pss_mb']['before_lean_false']} -> {m['pss_mb']['after_lean_true']} MB, "
+        f"USS {m['uss_mb']['before_lean_false']} -> {m['uss_mb']['after_lean_true']} MB per actor. `lean` builds the",
+        "agent without the learner's replay capacity, empties MuJoCo's asset cache (decoded meshes) and trims the",
+        "C heap after the env is built and after the first episode, and starts the actor with `MALLOC_ARENA_MAX=2`",
+        "(`services/actor.py`). What stays is mostly the env (the compiled MuJoCo model of the Sawyer scene, a",
+        "90 MB model buffer of meshes, and its MjData, whose arena robosuite's `njmax`/`nconmax` of 5000 size to",
+        "1.25 GB of address space, partly touched), torch's and robosuite's libraries (their file pages are",
+        "shared between actors: see PSS) and Ray's worker.",
+    ]
+    return out
 
 
 def notes(d: dict[str, Any]) -> list[str]:

@@ -32,12 +32,23 @@ Prometheus (`silo_actor_*` on `metrics_port`): `env_steps_total`, `episodes_tota
 `backpressure_wait_seconds_total`, `env_time_seconds_total` / `inference_time_seconds_total`
 (wall seconds in env.step/reset vs in the policies), and histograms `env_step_seconds`
 (per env.step), `inference_seconds` (per low-level action), `episode_seconds`, `insert_seconds`.
+
+Memory (`lean`, on by default; `bench/actor_memory.py` measures it against `lean=False`): the
+agent is built for inference only, without the learner's replay buffers (`replay_episodes=1`
+for the agent; the replay is Redis); the C heap's free pages are handed back to the OS after
+the env is built and after the first episode, and MuJoCo's asset cache emptied (building the
+robosuite scene leaves a few hundred MB of decoded meshes and freed compiler memory); and
+`remote_worker_class` starts the actor with `MALLOC_ARENA_MAX=2` (glibc's per-thread arenas
+otherwise each keep their own free memory).
 """
 
 from __future__ import annotations
 
+import ctypes
+import dataclasses
 import logging
 import os
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -130,6 +141,22 @@ def _make_env(task: str, env_factory: EnvFactory) -> Any:
     return build_env(task, env_factory)
 
 
+def release_build_memory() -> None:
+    """Give back what building the env left behind: MuJoCo's asset cache (the decoded meshes of
+    the model just compiled, ~140 MB for the Sawyer scenes; an env rebuilt after a failure
+    decodes them again) and the C heap's free pages (glibc `malloc_trim(0)`). Safe anywhere: each
+    part is skipped where it does not apply (no MuJoCo loaded, not glibc)."""
+    mujoco = sys.modules.get("mujoco")
+    if mujoco is not None and hasattr(mujoco, "mj_clearCache"):
+        mujoco.mj_clearCache(mujoco.mj_getCache())
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        ctypes.CDLL(None).malloc_trim(0)
+    except (OSError, AttributeError):  # not glibc (e.g. musl has no malloc_trim)
+        pass
+
+
 def _reconstructed() -> bool:
     """Whether this process is a Ray actor restarted after a failure (False outside Ray)."""
     try:
@@ -169,6 +196,7 @@ class RolloutWorker:
         advertise_host: str | None = None,
         max_env_failures: int = 5,
         first_weights_timeout_s: float = 600.0,
+        lean: bool = True,
     ) -> None:
         if index < 0:
             raise ValueError(f"actor index must be >= 0, not {index}")
@@ -181,6 +209,7 @@ class RolloutWorker:
         self.max_env_failures = int(max_env_failures)
         self.first_weights_timeout_s = float(first_weights_timeout_s)
         self.reconstructed = _reconstructed()
+        self.lean = bool(lean)
         torch.set_num_threads(self.cfg.torch_threads)
 
         self.writer = RedisReplayWriter(
@@ -205,7 +234,9 @@ class RolloutWorker:
         self._observe_step = step_hist.observe
         self._observe_act = act_hist.observe
         self.env = TimedEnv(_make_env(self.cfg.task, env_factory), self._observe_step)
-        self.agent = SiloAgent.for_env(self.cfg, self.env)
+        # the agent only acts: its own replay buffers are the learner's, not used here
+        agent_cfg = dataclasses.replace(self.cfg, replay_episodes=1) if self.lean else self.cfg
+        self.agent = SiloAgent.for_env(agent_cfg, self.env)
         self.low = TimedPolicy(self.agent.low, self._observe_act)
         self.meta = TimedPolicy(self.agent.meta)
         self.control = ControlState()
@@ -235,6 +266,8 @@ class RolloutWorker:
                 )
             except redis.RedisError:
                 pass
+        if self.lean:
+            release_build_memory()
         log.info(
             "actor %d up (pid %d, seq from %d, restarted=%s)", self.index, os.getpid(), self.seq, self.reconstructed
         )
@@ -383,6 +416,8 @@ class RolloutWorker:
             self.successes += int(res.success)
             self.prom.observe("actor/episode_seconds", dt)
             self._export()
+            if self.lean and self.episodes == 1:
+                release_build_memory()  # what the first episode's warm-up (JIT, first contacts) freed
         self._export()
         return self.info()
 
@@ -458,12 +493,17 @@ class RolloutWorker:
             pass
 
 
-def remote_worker_class(num_cpus: float = 1.0, max_concurrency: int = 4) -> Any:
+LEAN_ENV_VARS = {"MALLOC_ARENA_MAX": "2"}
+"""The actor process's environment additions (read by glibc at the process's start)."""
+
+
+def remote_worker_class(num_cpus: float = 1.0, max_concurrency: int = 4, lean: bool = True) -> Any:
     """`RolloutWorker` as a Ray actor class: restarted forever after a crash (`max_restarts=-1`),
     its pending `run` retried (`max_task_retries=-1`); threaded so `info` / `stop` answer while
-    `run` runs."""
+    `run` runs. `lean`: its process starts with `LEAN_ENV_VARS` (see the module docstring)."""
     import ray
 
+    extra: dict[str, Any] = {"runtime_env": {"env_vars": dict(LEAN_ENV_VARS)}} if lean else {}
     return ray.remote(RolloutWorker).options(
-        num_cpus=num_cpus, max_restarts=-1, max_task_retries=-1, max_concurrency=max_concurrency
+        num_cpus=num_cpus, max_restarts=-1, max_task_retries=-1, max_concurrency=max_concurrency, **extra
     )
