@@ -32,7 +32,9 @@ class Listener:
         return ip.is_loopback
 
     def __str__(self) -> str:
-        host = f"[{self.address}]" if ":" in self.address else self.address
+        ip = ipaddress.ip_address(self.address)
+        mapped = ip.ipv4_mapped if isinstance(ip, ipaddress.IPv6Address) else None
+        host = f"[::ffff:{mapped}]" if mapped else f"[{ip}]" if ip.version == 6 else str(ip)
         return f"{self.proto} {host}:{self.port} ({self.name}, pid {self.pid})"
 
 

@@ -110,13 +110,15 @@ def loopback_node() -> Iterator[None]:
     from ray._private import ray_constants
 
     saved_env = os.environ.get(NOT_A_CLUSTER_ENV)
-    saved_const = ray_constants.ENABLE_RAY_CLUSTER
+    saved_const = getattr(ray_constants, "ENABLE_RAY_CLUSTER", None)  # None: not this Ray's constant
     os.environ[NOT_A_CLUSTER_ENV] = "0"
-    ray_constants.ENABLE_RAY_CLUSTER = False
+    if saved_const is not None:
+        ray_constants.ENABLE_RAY_CLUSTER = False
     try:
         yield
     finally:
-        ray_constants.ENABLE_RAY_CLUSTER = saved_const
+        if saved_const is not None:
+            ray_constants.ENABLE_RAY_CLUSTER = saved_const
         if saved_env is None:
             os.environ.pop(NOT_A_CLUSTER_ENV, None)
         else:
