@@ -95,7 +95,7 @@ def save_checkpoint(
         torch.save(agent.optimizer_state(), tmp / "optim.pt")
         arrays = {f"low.{k}": v for k, v in agent.low_replay.state().items()}
         arrays.update({f"meta.{k}": v for k, v in agent.meta_replay.state().items()})
-        np.savez(tmp / "replay.npz", **arrays)  # type: ignore[arg-type]
+        np.savez(tmp / "replay.npz", **arrays)
         (tmp / "state.json").write_text(json.dumps({**agent.counters(), **(extra or {})}))
         (tmp / CONFIG).write_text(json.dumps(agent.cfg.to_dict(), indent=2))
 

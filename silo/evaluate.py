@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from silo.arrays import FloatArray
 from silo.rollout import LowPolicy, RolloutResult, rollout
 
 EVAL_SEED_BASE = 1_000_000
@@ -23,7 +24,7 @@ DISTANCE_BINS_M = (0.0, 0.02, 0.04, 0.06, 0.08, 0.12, 1.0)
 
 def evaluate(
     env: Any,
-    demos: Sequence[np.ndarray],
+    demos: Sequence[FloatArray],
     meta: Any,
     low: LowPolicy,
     *,

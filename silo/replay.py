@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from silo.arrays import FloatArray
+
 
 @dataclass(frozen=True)
 class LowEpisode:
@@ -26,10 +28,10 @@ class LowEpisode:
     the episode early (a failure: the block fell), not for time-outs or reaching the demo end.
     """
 
-    obs: np.ndarray
-    achieved: np.ndarray
-    goals: np.ndarray
-    actions: np.ndarray
+    obs: FloatArray
+    achieved: FloatArray
+    goals: FloatArray
+    actions: FloatArray
     terminated: bool = False
 
     def __post_init__(self) -> None:
@@ -50,12 +52,12 @@ class LowEpisode:
 
 @dataclass(frozen=True)
 class LowBatch:
-    obs: np.ndarray
-    goals: np.ndarray
-    actions: np.ndarray
-    rewards: np.ndarray
-    next_obs: np.ndarray
-    dones: np.ndarray
+    obs: FloatArray
+    goals: FloatArray
+    actions: FloatArray
+    rewards: FloatArray
+    next_obs: FloatArray
+    dones: FloatArray
 
 
 class _Growable:
@@ -87,13 +89,13 @@ class _Growable:
         self.inserted += 1
         return slot
 
-    def state(self) -> dict[str, np.ndarray]:
+    def state(self) -> dict[str, FloatArray]:
         """The stored rows and ring counters as plain arrays (for `np.savez`, no pickle)."""
         out = {f"data.{k}": v[: self.size] for k, v in self.data.items()}
         out["counters"] = np.array([self.size, self.next, self.inserted, self.capacity], dtype=np.int64)
         return out
 
-    def load_state(self, state: dict[str, np.ndarray]) -> None:
+    def load_state(self, state: dict[str, FloatArray]) -> None:
         size, nxt, inserted, capacity = (int(x) for x in state["counters"])
         if capacity != self.capacity:
             raise ValueError(f"replay capacity {capacity} in the checkpoint, {self.capacity} configured")
@@ -135,7 +137,7 @@ class EpisodeReplay:
     def capacity(self) -> int:
         return self._store.capacity
 
-    def achieved(self, slot: int) -> np.ndarray:
+    def achieved(self, slot: int) -> FloatArray:
         """A copy of the achieved goals (T+1, goal_dim) of the episode in `slot`."""
         if not 0 <= slot < len(self):
             raise IndexError(f"achieved: slot {slot} is not a stored episode (0..{len(self) - 1})")
@@ -145,10 +147,10 @@ class EpisodeReplay:
     def num_steps(self) -> int:
         return int(self._store.data["length"][: self._store.size].sum())
 
-    def state(self) -> dict[str, np.ndarray]:
+    def state(self) -> dict[str, FloatArray]:
         return self._store.state()
 
-    def load_state(self, state: dict[str, np.ndarray]) -> None:
+    def load_state(self, state: dict[str, FloatArray]) -> None:
         self._store.load_state(state)
 
     def add(self, ep: LowEpisode) -> int:
@@ -165,7 +167,7 @@ class EpisodeReplay:
         d["terminated"][slot] = float(ep.terminated)
         return slot
 
-    def relabel_achieved(self, slot: int, achieved: np.ndarray) -> None:
+    def relabel_achieved(self, slot: int, achieved: FloatArray) -> None:
         """Replace the achieved goals (T+1, goal_dim) of the episode in `slot` (a refreshed embedding)."""
         d = self._store.data
         if not 0 <= slot < len(self):
@@ -221,14 +223,14 @@ class MetaTransition:
     masks (w,) are 1 for real frames; `choice` indexes cands.
     """
 
-    obs: np.ndarray
-    cands: np.ndarray
-    mask: np.ndarray
+    obs: FloatArray
+    cands: FloatArray
+    mask: FloatArray
     choice: int
     reward: float
-    next_obs: np.ndarray
-    next_cands: np.ndarray
-    next_mask: np.ndarray
+    next_obs: FloatArray
+    next_cands: FloatArray
+    next_mask: FloatArray
     done: bool
 
 
@@ -254,10 +256,10 @@ class MetaReplay:
     def __len__(self) -> int:
         return self._store.size
 
-    def state(self) -> dict[str, np.ndarray]:
+    def state(self) -> dict[str, FloatArray]:
         return self._store.state()
 
-    def load_state(self, state: dict[str, np.ndarray]) -> None:
+    def load_state(self, state: dict[str, FloatArray]) -> None:
         self._store.load_state(state)
 
     def add(self, tr: MetaTransition) -> None:
@@ -267,7 +269,7 @@ class MetaReplay:
             d[k][slot] = getattr(tr, k)
         d["choice"][slot], d["reward"][slot], d["done"][slot] = tr.choice, tr.reward, float(tr.done)
 
-    def sample(self, batch_size: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    def sample(self, batch_size: int, rng: np.random.Generator) -> dict[str, FloatArray]:
         if len(self) == 0:
             raise ValueError("cannot sample from an empty replay")
         idx = rng.integers(0, len(self), size=batch_size)

@@ -15,11 +15,12 @@ from typing import Any, Protocol
 import numpy as np
 
 from silo.agents.meta import MetaPolicy, window
+from silo.arrays import FloatArray
 from silo.replay import LowEpisode, MetaTransition
 
 
 class LowPolicy(Protocol):
-    def act(self, obs: np.ndarray, goal: np.ndarray, deterministic: bool) -> np.ndarray: ...
+    def act(self, obs: FloatArray, goal: FloatArray, deterministic: bool) -> FloatArray: ...
 
 
 @dataclass
@@ -75,14 +76,14 @@ class RolloutResult:
         return sum(self.reached_confirmed) / self.num_frames
 
 
-def _distance(env_info: dict[str, Any], goal: np.ndarray, key: str = "achieved_goal") -> float:
+def _distance(env_info: dict[str, Any], goal: FloatArray, key: str = "achieved_goal") -> float:
     """Distance (m) from `env_info[key]` (`achieved_goal` where the key is absent) to `goal`."""
     return float(np.linalg.norm(np.asarray(env_info.get(key, env_info["achieved_goal"])) - goal))
 
 
 def rollout(
     env: Any,
-    demo_positions: np.ndarray,
+    demo_positions: FloatArray,
     meta: MetaPolicy,
     low: LowPolicy,
     *,
@@ -102,8 +103,8 @@ def rollout(
     num_frames = demo.shape[0]
     obs, info = env.reset(seed=seed)
     observations, achieved = [obs], [np.asarray(info["achieved_goal"], dtype=np.float32)]
-    goals: list[np.ndarray] = []
-    actions: list[np.ndarray] = []
+    goals: list[FloatArray] = []
+    actions: list[FloatArray] = []
     metas: list[MetaTransition] = []
     result = RolloutResult(
         low=None,  # type: ignore[arg-type]

@@ -12,8 +12,10 @@ from collections.abc import Callable
 
 import numpy as np
 
+from silo.arrays import FloatArray
 
-def frame_embedder(task: str) -> Callable[[np.ndarray], np.ndarray] | None:
+
+def frame_embedder(task: str) -> Callable[[FloatArray], FloatArray] | None:
     """The task's embedding function (`silo.tasks.TaskSpec.embedder`), or None when the task uses
     object xyz (or is unknown)."""
     from silo.tasks import TASKS
@@ -22,7 +24,7 @@ def frame_embedder(task: str) -> Callable[[np.ndarray], np.ndarray] | None:
     return None if spec is None else spec.frame_embedder()
 
 
-def demo_subgoals(task: str, frames: np.ndarray) -> np.ndarray:
+def demo_subgoals(task: str, frames: FloatArray) -> FloatArray:
     """Sub-goals (T, goal_dim) float32 for one demonstration's (T, 7) frames on `task`."""
     embed = frame_embedder(task)
     arr = np.asarray(frames, dtype=np.float32)

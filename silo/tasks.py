@@ -17,7 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
+from silo.arrays import FloatArray
 
 
 @dataclass(frozen=True)
@@ -81,9 +81,9 @@ class TaskSpec:
     workspace_low_m: tuple[float, float, float] = WORKSPACE_LOW_M
     workspace_high_m: tuple[float, float, float] = WORKSPACE_HIGH_M
 
-    def frame_embedder(self) -> Callable[[np.ndarray], np.ndarray] | None:
+    def frame_embedder(self) -> Callable[[FloatArray], FloatArray] | None:
         """The embedding function (imported now), or None when the task uses the object's xyz."""
-        return None if self.embedder is None else load(self.embedder)  # type: ignore[no-any-return]
+        return None if self.embedder is None else load(self.embedder)
 
 
 TASKS: dict[str, TaskSpec] = {

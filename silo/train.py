@@ -30,6 +30,7 @@ import torch
 from tqdm import tqdm
 
 from silo.agent import SiloAgent
+from silo.arrays import FloatArray
 from silo.checkpoint import EMBEDDING_DIR, init_from_weights, load_checkpoint, save_checkpoint
 from silo.config import TrainConfig
 from silo.embeddings import wrap_env
@@ -127,8 +128,8 @@ def train(
     resume: bool = False,
     progress: bool = True,
     env: Any = None,
-    train_demos: list[np.ndarray] | None = None,
-    eval_demos: list[np.ndarray] | None = None,
+    train_demos: list[FloatArray] | None = None,
+    eval_demos: list[FloatArray] | None = None,
 ) -> dict[str, Any]:
     """Train until `cfg.steps` env steps; returns the final held-out evaluation.
 

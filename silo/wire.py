@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from silo.arrays import FloatArray
 from silo.replay import LowEpisode, MetaTransition
 
 SCHEMA_VERSION = 1
@@ -36,14 +37,14 @@ class EpisodeRecord:
     policy_version: int = 0
 
 
-def _put(arrays: dict[str, np.ndarray], fields: dict[str, bytes], specs: dict[str, list], name: str) -> None:
+def _put(arrays: dict[str, FloatArray], fields: dict[str, bytes], specs: dict[str, list[int]], name: str) -> None:
     arr = np.ascontiguousarray(arrays[name], dtype="<f4")
     fields[name] = arr.tobytes()
     specs[name] = list(arr.shape)
 
 
 def encode_episode(rec: EpisodeRecord) -> dict[str, bytes]:
-    arrays: dict[str, np.ndarray] = {f"low.{k}": getattr(rec.low, k) for k in _LOW}
+    arrays: dict[str, FloatArray] = {f"low.{k}": getattr(rec.low, k) for k in _LOW}
     m = rec.meta
     for k in _META:
         arrays[f"meta.{k}"] = np.stack([getattr(t, k) for t in m]) if m else np.zeros((0,))
@@ -51,7 +52,7 @@ def encode_episode(rec: EpisodeRecord) -> dict[str, bytes]:
         np.array([[t.choice, t.reward, float(t.done)] for t in m], dtype=np.float32) if m else np.zeros((0, 3))
     )
     fields: dict[str, bytes] = {}
-    specs: dict[str, list] = {}
+    specs: dict[str, list[int]] = {}
     for name in arrays:
         _put(arrays, fields, specs, name)
     header = {
@@ -76,7 +77,7 @@ def decode_episode(fields: dict[bytes | str, bytes]) -> EpisodeRecord:
         raise WireError(f"episode header missing or not JSON: {exc}") from exc
     if header.get("schema_version") != SCHEMA_VERSION:
         raise WireError(f"episode schema_version {header.get('schema_version')!r}, expected {SCHEMA_VERSION}")
-    arrays: dict[str, np.ndarray] = {}
+    arrays: dict[str, FloatArray] = {}
     for name, shape in header.get("shapes", {}).items():
         if name not in f:
             raise WireError(f"episode field {name!r} missing")

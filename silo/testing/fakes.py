@@ -15,8 +15,10 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from silo.arrays import FloatArray
 
-class PointReachEnv(gym.Env[np.ndarray, np.ndarray]):
+
+class PointReachEnv(gym.Env[FloatArray, FloatArray]):
     """obs (6,) = point xyz + last move (m); action (3,) in [-1, 1]; 25-step episodes."""
 
     max_episode_steps = 25
@@ -30,17 +32,19 @@ class PointReachEnv(gym.Env[np.ndarray, np.ndarray]):
         self._last = np.zeros(3)
         self._t = 0
 
-    def _obs(self) -> np.ndarray:
+    def _obs(self) -> FloatArray:
         return np.concatenate([self._pos, self._last]).astype(np.float32)
 
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[FloatArray, dict[str, Any]]:
         super().reset(seed=seed)
         self._pos = np.array([self.np_random.uniform(-0.01, 0.01), self.np_random.uniform(-0.01, 0.01), 0.0])
         self._last = np.zeros(3)
         self._t = 0
         return self._obs(), {"achieved_goal": self._pos.copy()}
 
-    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+    def step(self, action: FloatArray) -> tuple[FloatArray, float, bool, bool, dict[str, Any]]:
         move = np.clip(np.asarray(action, dtype=float), -1, 1) * self.step_m
         new = self._pos + move
         new[1] = np.clip(new[1], -self.reach_y, self.reach_y)
@@ -51,7 +55,7 @@ class PointReachEnv(gym.Env[np.ndarray, np.ndarray]):
         return self._obs(), 0.0, False, truncated, {"achieved_goal": self._pos.copy()}
 
 
-def point_demos(num: int, seed: int, spacing_m: float = 0.03) -> list[np.ndarray]:
+def point_demos(num: int, seed: int, spacing_m: float = 0.03) -> list[FloatArray]:
     """C-shaped demos: start near 0, out to |y| = 0.15 (unreachable), back to a target inside."""
     rng = np.random.default_rng(seed)
     demos = []

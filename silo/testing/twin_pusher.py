@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from silo.arrays import FloatArray
 from silo.envs import real_twin as rt
 
 __all__ = ["CONTACT_M", "DIAGONAL_RAD", "MOTION_PER_UNIT_M", "PASS_Y_M", "TwinPusher", "plan_push"]
@@ -32,12 +33,12 @@ MOTION_PER_UNIT_M = 0.029
 """Gripper motion per step per unit action (measured at 10 Hz)."""
 
 
-def _unit(v: np.ndarray) -> np.ndarray:
+def _unit(v: FloatArray) -> FloatArray:
     n = float(np.linalg.norm(v))
     return v / n if n > 1e-9 else np.zeros_like(v)
 
 
-def plan_push(block: np.ndarray, goal: np.ndarray) -> list[np.ndarray]:
+def plan_push(block: FloatArray, goal: FloatArray) -> list[FloatArray]:
     """Block-centre waypoints (xy, m): out at `DIAGONAL_RAD` to the pass line on the goal's side,
     along it past the obstacle (unless the goal is beyond the line), then to the goal."""
     side = 1.0 if goal[1] >= 0 else -1.0
@@ -53,12 +54,12 @@ class TwinPusher:
     (a leg ends once the block passes its end), the gripper held square behind the block to
     the push direction and turned to face it."""
 
-    def __init__(self, block: np.ndarray, goal: np.ndarray, lookahead_m: float = 0.03, speed_m: float = 0.025) -> None:
+    def __init__(self, block: FloatArray, goal: FloatArray, lookahead_m: float = 0.03, speed_m: float = 0.025) -> None:
         self.path = plan_push(np.asarray(block, float), np.asarray(goal, float))
         self.goal = np.asarray(goal, float)
         self.lookahead_m, self.speed_m, self.leg = lookahead_m, speed_m, 0
 
-    def _direction(self, block: np.ndarray) -> np.ndarray:
+    def _direction(self, block: FloatArray) -> FloatArray:
         while self.leg < len(self.path) - 2:
             a, b = self.path[self.leg], self.path[self.leg + 1]
             if (block - a) @ (b - a) / ((b - a) @ (b - a)) < 1.0:
@@ -70,7 +71,7 @@ class TwinPusher:
         carrot = a + u * (min(ahead, length) if self.leg == len(self.path) - 2 else ahead)
         return _unit(carrot - block) if np.linalg.norm(carrot - block) > 1e-3 else u
 
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
+    def __call__(self, obs: FloatArray) -> FloatArray:
         block, eef, yaw = obs[:2].astype(float), obs[4:6].astype(float), float(obs[6])
         dist = float(np.linalg.norm(self.goal - block))
         if dist < 0.006:
