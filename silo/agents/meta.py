@@ -17,9 +17,10 @@ import torch
 from torch import nn
 
 from silo.agents.networks import MetaQ, adam, polyak
+from silo.arrays import FloatArray
 
 
-def window(positions: np.ndarray, last: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+def window(positions: FloatArray, last: int, w: int) -> tuple[FloatArray, FloatArray]:
     """Candidates after frame index `last` (0-based; -1 = none reached yet).
 
     Returns (cands (w, D) with zeros past the demo's end, mask (w,) of 1.0 for real frames).
@@ -42,7 +43,7 @@ def eq1_scores(q: torch.Tensor, mask: torch.Tensor, gamma_m: float) -> torch.Ten
 
 class MetaPolicy(Protocol):
     def select(
-        self, obs: np.ndarray, cands: np.ndarray, mask: np.ndarray, greedy: bool, rng: np.random.Generator
+        self, obs: FloatArray, cands: FloatArray, mask: FloatArray, greedy: bool, rng: np.random.Generator
     ) -> int: ...
 
 
@@ -50,7 +51,7 @@ class SequentialMeta:
     """Baseline: always the next frame."""
 
     def select(
-        self, obs: np.ndarray, cands: np.ndarray, mask: np.ndarray, greedy: bool, rng: np.random.Generator
+        self, obs: FloatArray, cands: FloatArray, mask: FloatArray, greedy: bool, rng: np.random.Generator
     ) -> int:
         return 0
 
@@ -59,7 +60,7 @@ class RandomSkipMeta:
     """Baseline: a uniformly random frame of the window, in training and in evaluation."""
 
     def select(
-        self, obs: np.ndarray, cands: np.ndarray, mask: np.ndarray, greedy: bool, rng: np.random.Generator
+        self, obs: FloatArray, cands: FloatArray, mask: FloatArray, greedy: bool, rng: np.random.Generator
     ) -> int:
         return int(rng.integers(0, int(mask.sum())))
 
@@ -84,25 +85,25 @@ class LearnedMeta(nn.Module):
         self.epsilon = 1.0
 
     @torch.no_grad()
-    def scores(self, obs: np.ndarray, cands: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    def scores(self, obs: FloatArray, cands: FloatArray, mask: FloatArray) -> FloatArray:
         q = self.q.window(torch.as_tensor(obs[None]), torch.as_tensor(cands[None]))
         return eq1_scores(q, torch.as_tensor(mask[None]), self.gamma_m)[0].numpy()
 
     def select(
-        self, obs: np.ndarray, cands: np.ndarray, mask: np.ndarray, greedy: bool, rng: np.random.Generator
+        self, obs: FloatArray, cands: FloatArray, mask: FloatArray, greedy: bool, rng: np.random.Generator
     ) -> int:
         n = int(mask.sum())
         if not greedy and rng.random() < self.epsilon:
             return int(rng.integers(0, n))
         return int(np.argmax(self.scores(obs, cands, mask)))
 
-    def observe(self, obs: np.ndarray, cands: np.ndarray) -> None:
+    def observe(self, obs: FloatArray, cands: FloatArray) -> None:
         """Update the input normalisers with one transition's observation and real candidates."""
         o = torch.as_tensor(np.repeat(obs[None], len(cands), axis=0))
         for net in (self.q, self.q_target):
             net.inputs.update(o, torch.as_tensor(cands))
 
-    def update(self, batch: dict[str, np.ndarray]) -> dict[str, float]:
+    def update(self, batch: dict[str, FloatArray]) -> dict[str, float]:
         """Double DQN: the online net picks the next window's frame by Eq. 1, the target values it."""
         obs, cands = torch.as_tensor(batch["obs"]), torch.as_tensor(batch["cands"])
         choice = torch.as_tensor(batch["choice"]).long()

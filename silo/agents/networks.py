@@ -160,7 +160,8 @@ class TwinCritic(nn.Module):
 
     def forward(self, obs: torch.Tensor, goal: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         x = torch.cat([self.inputs(obs, goal), action], dim=-1)
-        return self.net(x.unsqueeze(0).expand(2, *x.shape)).squeeze(-1)
+        q: torch.Tensor = self.net(x.unsqueeze(0).expand(2, *x.shape))
+        return q.squeeze(-1)
 
 
 class MetaQ(nn.Module):
@@ -172,7 +173,8 @@ class MetaQ(nn.Module):
         self.net = mlp(self.inputs.out_dim, 1, hidden)
 
     def forward(self, obs: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
-        return self.net(self.inputs(obs, goal)).squeeze(-1)
+        q: torch.Tensor = self.net(self.inputs(obs, goal))
+        return q.squeeze(-1)
 
     def window(self, obs: torch.Tensor, cands: torch.Tensor) -> torch.Tensor:
         """Q for each of a window's candidates: obs (B, O), cands (B, w, D) -> (B, w).

@@ -17,6 +17,7 @@ import torch
 from torch import nn
 
 from silo.agents.networks import Actor, TwinCritic, adam, polyak
+from silo.arrays import FloatArray
 from silo.replay import LowBatch, LowEpisode
 
 
@@ -57,9 +58,10 @@ class GoalSAC(nn.Module):
             net.inputs.update(obs2, goals)
 
     @torch.no_grad()
-    def act(self, obs: np.ndarray, goal: np.ndarray, deterministic: bool) -> np.ndarray:
+    def act(self, obs: FloatArray, goal: FloatArray, deterministic: bool) -> FloatArray:
         a, _ = self.actor(torch.as_tensor(obs[None]), torch.as_tensor(goal[None], dtype=torch.float32), deterministic)
-        return a[0].numpy()
+        action: FloatArray = a[0].numpy()
+        return action
 
     def update(self, batch: LowBatch) -> dict[str, float]:
         """One gradient step on critics, actor and temperature; returns scalar diagnostics."""
