@@ -51,6 +51,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
+from silo.arrays import FloatArray
 from silo.envs import furniture_layout as lay
 
 PHYSICS_DT_S = 0.002
@@ -58,7 +59,7 @@ SUBSTEPS = 10
 """Physics steps per env step (20 ms per step)."""
 
 
-def _box_body(name: str, pose: np.ndarray, half: np.ndarray, rgba: str) -> str:
+def _box_body(name: str, pose: FloatArray, half: FloatArray, rgba: str) -> str:
     return (
         f'<body name="{name}" pos="{pose[0]} {pose[1]} {pose[2]}">'
         f'<freejoint name="{name}"/>'
@@ -91,7 +92,7 @@ def build_mjcf() -> str:
 </mujoco>"""
 
 
-class FurnitureAssemblyEnv(gym.Env[np.ndarray, np.ndarray]):
+class FurnitureAssemblyEnv(gym.Env[FloatArray, FloatArray]):
     """Two-phase furniture assembly with one cursor (see the module docstring for the contract).
 
     `reset(options=...)` accepts "part_a_pose" / "part_b_pose" ((7,) start poses overriding the
@@ -136,20 +137,20 @@ class FurnitureAssemblyEnv(gym.Env[np.ndarray, np.ndarray]):
     def _part(self) -> str:
         return "part_a" if self._phase == 1 else "part_b"
 
-    def part_pose(self, part: str) -> np.ndarray:
+    def part_pose(self, part: str) -> FloatArray:
         """World pose (7,) of "part_a" or "part_b": xyz (m) + quaternion w-x-y-z with w >= 0."""
         a = self._qadr[part]
         return np.concatenate([self.data.qpos[a : a + 3], lay.canonical_quat(self.data.qpos[a + 3 : a + 7])])
 
-    def cursor_pos(self) -> np.ndarray:
+    def cursor_pos(self) -> FloatArray:
         return np.array(self.data.mocap_pos[self._mocap])
 
-    def _set_part_pose(self, part: str, pose: np.ndarray) -> None:
+    def _set_part_pose(self, part: str, pose: FloatArray) -> None:
         a, v = self._qadr[part], self._vadr[part]
         self.data.qpos[a : a + 7] = pose
         self.data.qvel[v : v + 6] = 0.0
 
-    def _goal_pose(self) -> np.ndarray:
+    def _goal_pose(self) -> FloatArray:
         if self._phase == 1:
             return lay.A_TARGET_POSE.copy()
         return lay.b_target_pose(self.part_pose("part_a"))
@@ -196,7 +197,7 @@ class FurnitureAssemblyEnv(gym.Env[np.ndarray, np.ndarray]):
             self._assembled = True
         mujoco.mj_forward(self.model, self.data)
 
-    def _observe(self) -> np.ndarray:
+    def _observe(self) -> FloatArray:
         return np.concatenate([self.part_pose(self._part), self.cursor_pos()]).astype(np.float32)
 
     def _info(self) -> dict[str, Any]:
@@ -214,7 +215,7 @@ class FurnitureAssemblyEnv(gym.Env[np.ndarray, np.ndarray]):
     # -- gymnasium API ---------------------------------------------------------------------------
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[np.ndarray, dict[str, Any]]:
+    ) -> tuple[FloatArray, dict[str, Any]]:
         super().reset(seed=seed)
         options = dict(options or {})
         m, d = self.model, self.data
@@ -237,7 +238,7 @@ class FurnitureAssemblyEnv(gym.Env[np.ndarray, np.ndarray]):
         mujoco.mj_forward(m, d)
         return self._observe(), self._info()
 
-    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+    def step(self, action: FloatArray) -> tuple[FloatArray, float, bool, bool, dict[str, Any]]:
         action = np.asarray(action, dtype=float)
         if action.shape != self.action_space.shape:
             raise ValueError(f"{self.task_id}: action shape {action.shape}, expected {self.action_space.shape}")
@@ -277,15 +278,15 @@ class FurnitureAssemblyEnv(gym.Env[np.ndarray, np.ndarray]):
 
     # -- for the learning code and analysis --------------------------------------------------------
     @staticmethod
-    def embed_frames(frames: np.ndarray) -> np.ndarray:
+    def embed_frames(frames: FloatArray) -> FloatArray:
         """Sub-goals (T, 9) float32 of demonstration frames (T, 7): the same map as `achieved_goal`."""
         return lay.keypoints(np.asarray(frames, dtype=float)).astype(np.float32)
 
-    def reach_box(self) -> tuple[np.ndarray, np.ndarray]:
+    def reach_box(self) -> tuple[FloatArray, FloatArray]:
         """(low xyz, high xyz) in world metres that the cursor is held inside."""
         return lay.REACH_LOW.copy(), lay.REACH_HIGH.copy()
 
-    def obstacle_box(self) -> tuple[np.ndarray, np.ndarray] | None:
+    def obstacle_box(self) -> tuple[FloatArray, FloatArray] | None:
         return None
 
     def close(self) -> None:

@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from silo.arrays import BoolArray, FloatArray
+
 TABLE_TOP_Z = 0.0
 TABLE_HALF_XY = (0.40, 0.40)
 """The table top spans |x|, |y| <= 0.4 m."""
@@ -62,7 +64,7 @@ ATTACH_GAP_M = 0.002
 """B stands 2 mm clear of A's end face at the attach pose (snapping it there makes no contact)."""
 
 
-def _half_turn_y_quat() -> np.ndarray:
+def _half_turn_y_quat() -> FloatArray:
     return np.array([np.cos(np.pi / 4), 0.0, np.sin(np.pi / 4), 0.0])
 
 
@@ -79,7 +81,7 @@ face against A's +x end) and standing on the table."""
 
 
 # --- quaternions (w-x-y-z, vectorised over leading axes) --------------------------------------
-def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def quat_mul(a: FloatArray, b: FloatArray) -> FloatArray:
     """Hamilton product a * b (rotation b, then a)."""
     aw, ax, ay, az = np.moveaxis(np.asarray(a, dtype=float), -1, 0)
     bw, bx, by, bz = np.moveaxis(np.asarray(b, dtype=float), -1, 0)
@@ -94,11 +96,12 @@ def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     )
 
 
-def quat_conj(q: np.ndarray) -> np.ndarray:
-    return np.asarray(q, dtype=float) * np.array([1.0, -1.0, -1.0, -1.0])
+def quat_conj(q: FloatArray) -> FloatArray:
+    conj: FloatArray = np.asarray(q, dtype=float) * np.array([1.0, -1.0, -1.0, -1.0])
+    return conj
 
 
-def quat_from_rotvec(v: np.ndarray) -> np.ndarray:
+def quat_from_rotvec(v: FloatArray) -> FloatArray:
     """The unit quaternion of an axis-angle vector (..., 3), radians."""
     v = np.asarray(v, dtype=float)
     angle = np.linalg.norm(v, axis=-1, keepdims=True)
@@ -106,7 +109,7 @@ def quat_from_rotvec(v: np.ndarray) -> np.ndarray:
     return np.concatenate([np.cos(angle / 2), axis * np.sin(angle / 2)], axis=-1)
 
 
-def rotvec_from_quat(q: np.ndarray) -> np.ndarray:
+def rotvec_from_quat(q: FloatArray) -> FloatArray:
     """Axis-angle (..., 3) of a unit quaternion, angle in [0, pi]."""
     q = canonical_quat(q)
     sin_half = np.linalg.norm(q[..., 1:], axis=-1, keepdims=True)
@@ -114,7 +117,7 @@ def rotvec_from_quat(q: np.ndarray) -> np.ndarray:
     return np.divide(q[..., 1:] * angle, sin_half, out=np.zeros_like(q[..., 1:]), where=sin_half > 1e-12)
 
 
-def quat_to_mat(q: np.ndarray) -> np.ndarray:
+def quat_to_mat(q: FloatArray) -> FloatArray:
     """Rotation matrices (..., 3, 3) of unit quaternions (..., 4)."""
     w, x, y, z = np.moveaxis(np.asarray(q, dtype=float), -1, 0)
     return np.stack(
@@ -127,25 +130,25 @@ def quat_to_mat(q: np.ndarray) -> np.ndarray:
     )
 
 
-def canonical_quat(q: np.ndarray) -> np.ndarray:
+def canonical_quat(q: FloatArray) -> FloatArray:
     """q normalised and with w >= 0 (q and -q are the same rotation)."""
     q = np.asarray(q, dtype=float)
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     return np.where(q[..., :1] < 0, -q, q)
 
 
-def compose(parent: np.ndarray, child: np.ndarray) -> np.ndarray:
+def compose(parent: FloatArray, child: FloatArray) -> FloatArray:
     """World pose of `child` given in `parent`'s frame (both (..., 7))."""
     pos = parent[..., :3] + np.einsum("...ij,...j->...i", quat_to_mat(parent[..., 3:]), child[..., :3])
     return np.concatenate([pos, canonical_quat(quat_mul(parent[..., 3:], child[..., 3:]))], axis=-1)
 
 
-def yaw_quat(yaw: float) -> np.ndarray:
+def yaw_quat(yaw: float) -> FloatArray:
     return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
 
 
 # --- the task -----------------------------------------------------------------------------------
-def keypoints(poses: np.ndarray) -> np.ndarray:
+def keypoints(poses: FloatArray) -> FloatArray:
     """The 9-d sub-goal embedding (..., 9) of part poses (..., 7): centre, centre + L x, centre + L y."""
     poses = np.asarray(poses, dtype=float)
     centre = poses[..., :3]
@@ -155,12 +158,12 @@ def keypoints(poses: np.ndarray) -> np.ndarray:
     )
 
 
-def b_target_pose(a_pose: np.ndarray) -> np.ndarray:
+def b_target_pose(a_pose: FloatArray) -> FloatArray:
     """Where B must be, in world, for A at `a_pose` (phase 2's goal)."""
     return compose(np.asarray(a_pose, dtype=float), B_IN_A_POSE)
 
 
-def sample_start_poses(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def sample_start_poses(rng: np.random.Generator) -> tuple[FloatArray, FloatArray]:
     """(A pose, B pose), each flat on the table in its start disc with a random yaw.
 
     The env's reset and the demonstrations draw starts from this same distribution.
@@ -175,13 +178,14 @@ def sample_start_poses(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray
     return poses[0], poses[1]
 
 
-def reach_excess_m(positions: np.ndarray) -> np.ndarray:
+def reach_excess_m(positions: FloatArray) -> FloatArray:
     """How far (m, >= 0) each position (..., 3) lies outside the cursor's reach box."""
     p = np.asarray(positions, dtype=float)
-    return np.linalg.norm(np.maximum(REACH_LOW - p, 0.0) + np.maximum(p - REACH_HIGH, 0.0), axis=-1)
+    excess: FloatArray = np.linalg.norm(np.maximum(REACH_LOW - p, 0.0) + np.maximum(p - REACH_HIGH, 0.0), axis=-1)
+    return excess
 
 
-def infeasible_frames(frames: np.ndarray) -> np.ndarray:
+def infeasible_frames(frames: FloatArray) -> BoolArray:
     """Boolean mask (T,) of frames (T, 7) that no cursor motion can reach: too high.
 
     A part leaves the table only while held, its centre within `GRASP_RADIUS_M` of the cursor,

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from silo.arrays import FloatArray
 from silo.envs.scene import BLOCK_HALF_SIZE, OBSTACLE_HALF_SIZE, TABLE_TOP_Z
 
 __all__ = [
@@ -59,7 +60,7 @@ PUSH_GOAL_Y_RANGE = (-0.10, 0.10)
 """Goal y: 0 with the paper's randomness of 0.1."""
 
 
-def push_obstacle_center() -> np.ndarray:
+def push_obstacle_center() -> FloatArray:
     """World xyz of the obstacle's centre (it rests on the table)."""
     return np.array([PUSH_OBSTACLE_AHEAD_M, 0.0, TABLE_TOP_Z + float(OBSTACLE_HALF_SIZE[2])])
 
@@ -81,7 +82,7 @@ PICK_REACH_Y_DEFAULT = 0.10
 outside it, more than the 2 cm threshold, while the target area is inside."""
 
 
-def pick_reach_box(reach_y: float = PICK_REACH_Y_DEFAULT) -> tuple[np.ndarray, np.ndarray]:
+def pick_reach_box(reach_y: float = PICK_REACH_Y_DEFAULT) -> tuple[FloatArray, FloatArray]:
     """The box (low xyz, high xyz) the Sawyer's gripper is held in for Pick-and-place."""
     low = np.array([-0.20, -reach_y, TABLE_TOP_Z])
     high = np.array([0.20, reach_y, TABLE_TOP_Z + 0.25])
@@ -89,7 +90,7 @@ def pick_reach_box(reach_y: float = PICK_REACH_Y_DEFAULT) -> tuple[np.ndarray, n
 
 
 def obstacle_frame_class(
-    goal_xy: np.ndarray, obstacle_xy: np.ndarray, obstacle_half_xy: np.ndarray, threshold_m: float
+    goal_xy: FloatArray, obstacle_xy: FloatArray, obstacle_half_xy: FloatArray, threshold_m: float
 ) -> str:
     """Where a push sub-goal puts the block relative to the obstacle (xy, axis-aligned squares).
 

@@ -39,6 +39,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
+from silo.arrays import FloatArray
 from silo.envs import geometry as geo
 from silo.envs.scene import DOWNWARD_GRIPPER_MAT, TableScene
 from silo.envs.tasks import _SawyerTask
@@ -115,26 +116,26 @@ REACH_HIGH = np.array([0.30, 0.25, PUSH_Z])
 workspace across y, so the learner can push the block out of it (and learn not to)."""
 
 
-def obstacle_center() -> np.ndarray:
+def obstacle_center() -> FloatArray:
     """World xyz (m) of the obstacle's centre; it rests on the table."""
     return np.array(
         [BLOCK_START_XY[0] + OBSTACLE_AHEAD_M, BLOCK_START_XY[1], geo.TABLE_TOP_Z + float(OBSTACLE_HALF_SIZE[2])]
     )
 
 
-def sample_goal_xy(rng: np.random.Generator) -> np.ndarray:
+def sample_goal_xy(rng: np.random.Generator) -> FloatArray:
     """A goal for the block centre (world xy, m), drawn from the ranges above."""
     ahead = GOAL_AHEAD_M + rng.uniform(-GOAL_AHEAD_JITTER_M, GOAL_AHEAD_JITTER_M)
     lateral = rng.uniform(*GOAL_LATERAL_RANGE_M)
     return np.array([BLOCK_START_XY[0] + ahead, BLOCK_START_XY[1] + lateral])
 
 
-def _yaw_of(rot: np.ndarray) -> float:
+def _yaw_of(rot: FloatArray) -> float:
     """Rotation (rad) about world z of a 3x3 rotation's x axis (its heading in the xy plane)."""
     return float(np.arctan2(rot[1, 0], rot[0, 0]))
 
 
-def _rot_z(yaw: float) -> np.ndarray:
+def _rot_z(yaw: float) -> FloatArray:
     c, s = np.cos(yaw), np.sin(yaw)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
@@ -204,14 +205,14 @@ class ObstaclePushRealEnv(_SawyerTask):
     def _make_scene(self, obstacle: bool) -> TableScene:
         return RealTwinScene(robot="Sawyer", control_orientation=True, control_freq=CONTROL_FREQ_HZ)
 
-    def _sample_block_start(self, rng: np.random.Generator) -> np.ndarray:
+    def _sample_block_start(self, rng: np.random.Generator) -> FloatArray:
         r = BLOCK_START_NOISE_M * np.sqrt(rng.uniform())
         angle = rng.uniform(0, 2 * np.pi)
         return np.array(
             [BLOCK_START_XY[0] + r * np.cos(angle), BLOCK_START_XY[1] + r * np.sin(angle), geo.BLOCK_REST_Z]
         )
 
-    def _place_gripper(self, target: np.ndarray) -> None:
+    def _place_gripper(self, target: FloatArray) -> None:
         """Move the arm (kinematically) so the gripper site is at `target`, pointing down.
 
         A few damped least-squares steps from the calibrated start pose, which is within 2 cm;
@@ -246,7 +247,7 @@ class ObstaclePushRealEnv(_SawyerTask):
         current = np.asarray(self.scene.sim.data.site_xmat[self._site_id], dtype=float).reshape(3, 3)
         return _yaw_of(current @ DOWNWARD_GRIPPER_MAT.T)
 
-    def _observe(self) -> np.ndarray:
+    def _observe(self) -> FloatArray:
         pose = self.scene.block_pose()
         w, x, y, z = pose[3:]
         theta = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
@@ -255,7 +256,7 @@ class ObstaclePushRealEnv(_SawyerTask):
             [pose[0], pose[1], np.sin(theta), np.cos(theta), eef[0], eef[1], self._gripper_yaw()], dtype=np.float32
         )
 
-    def _orientation_error(self) -> np.ndarray:
+    def _orientation_error(self) -> FloatArray:
         """Axis-angle (3,, rad, world) turning the gripper onto the downward pose turned by the yaw target."""
         current = np.asarray(self.scene.sim.data.site_xmat[self._site_id], dtype=float).reshape(3, 3)
         target = _rot_z(self._yaw_target) @ DOWNWARD_GRIPPER_MAT
@@ -265,7 +266,7 @@ class ObstaclePushRealEnv(_SawyerTask):
         mujoco.mju_quat2Vel(rotvec, error_quat, 1.0)
         return rotvec
 
-    def _move(self, action: np.ndarray) -> tuple[np.ndarray, float]:
+    def _move(self, action: FloatArray) -> tuple[FloatArray, float]:
         yaw = self._gripper_yaw() + float(action[2]) * YAW_STEP_RAD
         self._yaw_target = float(np.clip(yaw, -MAX_YAW_RAD, MAX_YAW_RAD))
         return np.array([action[0], action[1], 0.0]), 1.0
@@ -273,7 +274,7 @@ class ObstaclePushRealEnv(_SawyerTask):
     # -- gymnasium API ---------------------------------------------------------------------
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[np.ndarray, dict[str, Any]]:
+    ) -> tuple[FloatArray, dict[str, Any]]:
         """Box on its mark, gripper `GRIPPER_BEHIND_M` behind it with sideways noise, pointing down."""
         super().reset(seed=seed, options=options)
         self._yaw_target = 0.0
@@ -282,7 +283,7 @@ class ObstaclePushRealEnv(_SawyerTask):
         obs = self._observe()
         return obs, self._info(obs)
 
-    def _terminated(self, obs: np.ndarray) -> bool:
+    def _terminated(self, obs: FloatArray) -> bool:
         return self.out_of_bounds()
 
     def out_of_bounds(self) -> bool:
@@ -291,7 +292,7 @@ class ObstaclePushRealEnv(_SawyerTask):
         inside = WORKSPACE_X_RANGE[0] <= x <= WORKSPACE_X_RANGE[1] and WORKSPACE_Y_RANGE[0] <= y <= WORKSPACE_Y_RANGE[1]
         return bool(not inside or z < geo.TABLE_TOP_Z - 0.01)
 
-    def _info(self, obs: np.ndarray, terminated: bool = False) -> dict[str, Any]:
+    def _info(self, obs: FloatArray, terminated: bool = False) -> dict[str, Any]:
         pose = self.scene.block_pose()
         info: dict[str, Any] = {
             "achieved_goal": pose[:3].astype(np.float64),
@@ -303,5 +304,5 @@ class ObstaclePushRealEnv(_SawyerTask):
         return info
 
     # -- geometry for analysis -------------------------------------------------------------
-    def obstacle_box(self) -> tuple[np.ndarray, np.ndarray] | None:
+    def obstacle_box(self) -> tuple[FloatArray, FloatArray] | None:
         return obstacle_center(), OBSTACLE_HALF_SIZE.copy()

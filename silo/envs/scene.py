@@ -13,11 +13,13 @@ from __future__ import annotations
 
 import xml.etree.ElementTree as ET
 from collections import OrderedDict
-from typing import Any
+from collections.abc import Callable
+from typing import Any, cast
 
 import numpy as np
 
 import silo._robosuite  # noqa: F401  (first: it silences robosuite's import-time notices)
+from silo.arrays import FloatArray
 
 # isort: split
 from robosuite.controllers import load_composite_controller_config
@@ -61,7 +63,7 @@ def osc_position_config(robot: str, kp: float = 300.0, orientation: bool = False
     (position delta, then an axis-angle delta of 0.5 rad per unit); without it, OSC_POSITION
     (3-d), which leaves the gripper's orientation uncontrolled: it rolls up to ~30 degrees.
     """
-    config = load_composite_controller_config(robot=robot)
+    config: dict[str, Any] = load_composite_controller_config(robot=robot)
     for part in config["body_parts"].values():
         if isinstance(part, dict) and part.get("type") == "OSC_POSE":
             if orientation:
@@ -82,7 +84,15 @@ def osc_position_config(robot: str, kp: float = 300.0, orientation: bool = False
     return config
 
 
-class TableScene(ManipulationEnv):
+_Sensor = Callable[[dict[str, Any]], FloatArray]
+
+
+def _sensor(modality: str) -> Callable[[_Sensor], _Sensor]:
+    """robosuite's `sensor` decorator with its type spelled out (robosuite ships no types)."""
+    return cast(Callable[[_Sensor], _Sensor], sensor(modality=modality))
+
+
+class TableScene(ManipulationEnv):  # type: ignore[misc]  # robosuite ships no types: its classes are Any
     """A block (and optionally an obstacle) on a table in front of one robot.
 
     The block pose is set by `place_block`, never sampled by robosuite, so that the caller's
@@ -181,15 +191,16 @@ class TableScene(ManipulationEnv):
         self.block_body_id = self.sim.model.body_name2id(self.block.root_body)
 
     def _setup_observables(self) -> OrderedDict[str, Observable]:
-        observables = super()._setup_observables()
+        observables: OrderedDict[str, Observable] = super()._setup_observables()
 
-        @sensor(modality="object")
-        def block_pos(obs_cache: dict[str, Any]) -> np.ndarray:
+        @_sensor("object")
+        def block_pos(obs_cache: dict[str, Any]) -> FloatArray:
             return np.array(self.sim.data.body_xpos[self.block_body_id])
 
-        @sensor(modality="object")
-        def block_quat(obs_cache: dict[str, Any]) -> np.ndarray:
-            return convert_quat(np.array(self.sim.data.body_xquat[self.block_body_id]), to="xyzw")
+        @_sensor("object")
+        def block_quat(obs_cache: dict[str, Any]) -> FloatArray:
+            quat: FloatArray = convert_quat(np.array(self.sim.data.body_xquat[self.block_body_id]), to="xyzw")
+            return quat
 
         for s in (block_pos, block_quat):
             observables[s.__name__] = Observable(name=s.__name__, sensor=s, sampling_rate=self.control_freq)
@@ -200,11 +211,11 @@ class TableScene(ManipulationEnv):
         self.sim.data.set_joint_qpos(self.block.joints[0], self._block_init)
 
     # -- API used by tasks and demonstrators ---------------------------------------------------
-    def set_block_init(self, xyz: np.ndarray) -> None:
+    def set_block_init(self, xyz: FloatArray) -> None:
         """Set where the block is placed (upright) by the next `reset`."""
         self._block_init = np.concatenate([np.asarray(xyz, dtype=float), [1.0, 0.0, 0.0, 0.0]])
 
-    def block_pose(self) -> np.ndarray:
+    def block_pose(self) -> FloatArray:
         """The block's world position (3, metres) and quaternion (4, w-x-y-z): shape (7,)."""
         pos = np.array(self.sim.data.body_xpos[self.block_body_id])
         quat = np.array(self.sim.data.body_xquat[self.block_body_id])

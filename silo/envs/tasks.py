@@ -18,10 +18,11 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
+from silo.arrays import FloatArray
 from silo.envs import geometry as geo
 from silo.envs.scene import DOWNWARD_GRIPPER_MAT, TableScene
 
-_CALIBRATED_QPOS: dict[tuple[str, tuple[float, ...]], np.ndarray] = {}
+_CALIBRATED_QPOS: dict[tuple[str, tuple[float, ...]], FloatArray] = {}
 OSC_DELTA_M = 0.05
 """A unit action moves the OSC position target by 5 cm."""
 OSC_DELTA_RAD = 0.5
@@ -31,7 +32,7 @@ PICK_START_ABOVE_BLOCK_M = 0.0
 0 (v3): the open fingers straddle the block, so closing them grasps it; v2 started 6 cm above."""
 
 
-class _SawyerTask(gym.Env[np.ndarray, np.ndarray]):
+class _SawyerTask(gym.Env[FloatArray, FloatArray]):
     """Shared machinery: the scene, the 21-d observation, calibrated start pose, reach box."""
 
     metadata: dict[str, Any] = {"render_modes": []}
@@ -39,7 +40,7 @@ class _SawyerTask(gym.Env[np.ndarray, np.ndarray]):
     obs_dim = 21
     task_id = ""
 
-    def __init__(self, obstacle: bool, eef_start: np.ndarray, reach: tuple[np.ndarray, np.ndarray]) -> None:
+    def __init__(self, obstacle: bool, eef_start: FloatArray, reach: tuple[FloatArray, FloatArray]) -> None:
         self.scene = self._make_scene(obstacle)
         self._robot = self.scene.robots[0]
         self._arm = self._robot.arms[0]
@@ -58,11 +59,11 @@ class _SawyerTask(gym.Env[np.ndarray, np.ndarray]):
         return TableScene(
             robot="Sawyer",
             obstacle_center_xy=obstacle_xy,
-            control_orientation=True,  # type: ignore[arg-type]
+            control_orientation=True,
             learner_physics=True,
         )
 
-    def _calibrate_start_qpos(self) -> np.ndarray:
+    def _calibrate_start_qpos(self) -> FloatArray:
         """Joint angles putting the gripper at `eef_start`, pointing down (`DOWNWARD_GRIPPER_MAT`).
 
         Found once per task by damped least-squares inverse kinematics on the arm's 7 joints
@@ -94,7 +95,7 @@ class _SawyerTask(gym.Env[np.ndarray, np.ndarray]):
             _CALIBRATED_QPOS[key] = np.array(data.qpos[qpos_idx])
         return _CALIBRATED_QPOS[key].copy()
 
-    def _orientation_error(self) -> np.ndarray:
+    def _orientation_error(self) -> FloatArray:
         """Axis-angle (3,, rad, world frame) turning the gripper's orientation onto the downward pose."""
         current = np.asarray(self.scene.sim.data.site_xmat[self._site_id], dtype=float).reshape(3, 3)
         error_quat = np.empty(4)
@@ -106,10 +107,10 @@ class _SawyerTask(gym.Env[np.ndarray, np.ndarray]):
     def _gripper_cmd_start(self) -> float:
         return 1.0
 
-    def _eef_pos(self) -> np.ndarray:
+    def _eef_pos(self) -> FloatArray:
         return np.array(self.scene.sim.data.site_xpos[self._site_id])
 
-    def _observe(self) -> np.ndarray:
+    def _observe(self) -> FloatArray:
         data, model = self.scene.sim.data, self.scene.sim.model
         eef_quat = np.empty(4)
         mujoco.mju_mat2Quat(eef_quat, np.asarray(data.site_xmat[self._site_id], dtype=float))
@@ -117,11 +118,12 @@ class _SawyerTask(gym.Env[np.ndarray, np.ndarray]):
         mujoco.mj_objectVelocity(model._model, data._data, mujoco.mjtObj.mjOBJ_SITE, self._site_id, vel, 0)
         qpos = data.qpos[self._robot._ref_gripper_joint_pos_indexes[self._arm]]
         finger = np.array([qpos[0] - qpos[1]])
-        return np.concatenate([self.scene.block_pose(), self._eef_pos(), eef_quat, vel[3:], vel[:3], finger]).astype(
-            np.float32
-        )
+        obs: FloatArray = np.concatenate(
+            [self.scene.block_pose(), self._eef_pos(), eef_quat, vel[3:], vel[:3], finger]
+        ).astype(np.float32)
+        return obs
 
-    def _controller_action(self, move: np.ndarray, grip: float) -> np.ndarray:
+    def _controller_action(self, move: FloatArray, grip: float) -> FloatArray:
         """The OSC_POSE action for a (3,) move in [-1, 1] and a gripper command.
 
         The position target is clamped to the reach box; the orientation target is always the
@@ -133,16 +135,16 @@ class _SawyerTask(gym.Env[np.ndarray, np.ndarray]):
         rot = np.clip(self._orientation_error() / OSC_DELTA_RAD, -1.0, 1.0)
         return np.concatenate([(target - eef) / OSC_DELTA_M, rot, [grip]])
 
-    def _sample_block_start(self, rng: np.random.Generator) -> np.ndarray:
+    def _sample_block_start(self, rng: np.random.Generator) -> FloatArray:
         raise NotImplementedError
 
-    def _move(self, action: np.ndarray) -> tuple[np.ndarray, float]:
+    def _move(self, action: FloatArray) -> tuple[FloatArray, float]:
         raise NotImplementedError
 
     # -- gymnasium API ---------------------------------------------------------------------
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[np.ndarray, dict[str, Any]]:
+    ) -> tuple[FloatArray, dict[str, Any]]:
         super().reset(seed=seed)
         self.scene.set_block_init(self._sample_block_start(self.np_random))
         self.scene.reset()
@@ -150,7 +152,7 @@ class _SawyerTask(gym.Env[np.ndarray, np.ndarray]):
         obs = self._observe()
         return obs, self._info(obs)
 
-    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+    def step(self, action: FloatArray) -> tuple[FloatArray, float, bool, bool, dict[str, Any]]:
         action = np.asarray(action, dtype=float)
         if action.shape != self.action_space.shape:
             raise ValueError(f"{self.task_id}: action shape {action.shape}, expected {self.action_space.shape}")
@@ -164,19 +166,19 @@ class _SawyerTask(gym.Env[np.ndarray, np.ndarray]):
         truncated = self._steps >= self.max_episode_steps and not terminated
         return obs, 0.0, terminated, truncated, self._info(obs, terminated)
 
-    def _terminated(self, obs: np.ndarray) -> bool:
+    def _terminated(self, obs: FloatArray) -> bool:
         """Whether the episode ends early: here, when the block has fallen off the table."""
         return bool(obs[2] < geo.TABLE_TOP_Z - 0.05)
 
-    def _info(self, obs: np.ndarray, terminated: bool = False) -> dict[str, Any]:
+    def _info(self, obs: FloatArray, terminated: bool = False) -> dict[str, Any]:
         return {"achieved_goal": obs[:3].astype(np.float64), "eef_pos": obs[7:10].astype(np.float64)}
 
     # -- geometry for analysis -------------------------------------------------------------
-    def reach_box(self) -> tuple[np.ndarray, np.ndarray]:
+    def reach_box(self) -> tuple[FloatArray, FloatArray]:
         """(low xyz, high xyz) in world metres that the gripper's target is held inside."""
         return self._reach_low.copy(), self._reach_high.copy()
 
-    def obstacle_box(self) -> tuple[np.ndarray, np.ndarray] | None:
+    def obstacle_box(self) -> tuple[FloatArray, FloatArray] | None:
         """(centre xyz, half-sizes xyz) of the obstacle in world metres, or None if none."""
         return None
 
@@ -199,15 +201,15 @@ class ObstaclePushEnv(_SawyerTask):
         reach = (np.array([-0.30, -0.30, self.PUSH_Z]), np.array([0.38, 0.30, self.PUSH_Z]))
         super().__init__(obstacle=True, eef_start=np.array([-0.07, 0.0, self.PUSH_Z]), reach=reach)
 
-    def _sample_block_start(self, rng: np.random.Generator) -> np.ndarray:
+    def _sample_block_start(self, rng: np.random.Generator) -> FloatArray:
         r = geo.PUSH_START_RADIUS_M * np.sqrt(rng.uniform())
         angle = rng.uniform(0, 2 * np.pi)
         return np.array([r * np.cos(angle), r * np.sin(angle), geo.BLOCK_REST_Z])
 
-    def _move(self, action: np.ndarray) -> tuple[np.ndarray, float]:
+    def _move(self, action: FloatArray) -> tuple[FloatArray, float]:
         return np.array([action[0], action[1], 0.0]), 1.0
 
-    def obstacle_box(self) -> tuple[np.ndarray, np.ndarray] | None:
+    def obstacle_box(self) -> tuple[FloatArray, FloatArray] | None:
         return geo.push_obstacle_center(), geo.OBSTACLE_HALF_SIZE.copy()
 
 
@@ -236,8 +238,8 @@ class PickAndPlaceEnv(_SawyerTask):
     def _gripper_cmd_start(self) -> float:
         return -1.0
 
-    def _sample_block_start(self, rng: np.random.Generator) -> np.ndarray:
+    def _sample_block_start(self, rng: np.random.Generator) -> FloatArray:
         return np.array([0.0, 0.0, geo.BLOCK_REST_Z])
 
-    def _move(self, action: np.ndarray) -> tuple[np.ndarray, float]:
+    def _move(self, action: FloatArray) -> tuple[FloatArray, float]:
         return action[:3], float(action[3])
