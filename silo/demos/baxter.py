@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from silo.arrays import FloatArray
 from silo.demos import pick_script, push_script
 from silo.demos.driver import BaxterDriver
 from silo.envs import geometry as geo
@@ -65,11 +66,11 @@ def rng_from(seed: SeedLike) -> np.random.SeedSequence:
 
 
 def keyframes(
-    trace: np.ndarray,
+    trace: FloatArray,
     spacing_m: float = geo.DEMO_FRAME_SPACING_M,
     final_min_m: float = 0.01,
     anchors: Sequence[int] = (),
-) -> np.ndarray:
+) -> FloatArray:
     """Thin a per-step pose trace (N, 7) to one frame per `spacing_m` of block travel.
 
     Keeps the first frame, then each frame whose position is >= `spacing_m` along the path from
@@ -103,8 +104,8 @@ def keyframes(
 def _record(
     seed: SeedLike,
     script: Callable[[BaxterDriver, np.random.Generator], dict[str, Any]],
-    check: Callable[[np.ndarray, dict[str, Any]], str | None],
-) -> tuple[np.ndarray, dict[str, Any]]:
+    check: Callable[[FloatArray, dict[str, Any]], str | None],
+) -> tuple[FloatArray, dict[str, Any]]:
     """Run `script` with sub-seeds of `seed` until `check` passes on its keyframes."""
     problems = []
     sequence = rng_from(seed)
@@ -123,12 +124,12 @@ def _record(
     )
 
 
-def record_push_demo(seed: SeedLike) -> np.ndarray:
+def record_push_demo(seed: SeedLike) -> FloatArray:
     """One Obstacle-push demonstration (T, 7): see `record_push_demo_with_meta`."""
     return record_push_demo_with_meta(seed)[0]
 
 
-def record_push_demo_with_meta(seed: SeedLike) -> tuple[np.ndarray, dict[str, Any]]:
+def record_push_demo_with_meta(seed: SeedLike) -> tuple[FloatArray, dict[str, Any]]:
     """An Obstacle-push demonstration and its sampled task (`{"goal_xy": (2,), "start_xyz": (3,)}`).
 
     The block starts in the 2 cm disc at the table centre; the Baxter pushes it straight ahead to
@@ -138,12 +139,12 @@ def record_push_demo_with_meta(seed: SeedLike) -> tuple[np.ndarray, dict[str, An
     return _record(seed, push_script.run, push_script.check)
 
 
-def record_pick_place_demo(seed: SeedLike) -> np.ndarray:
+def record_pick_place_demo(seed: SeedLike) -> FloatArray:
     """One Pick-and-place demonstration (T, 7): see `record_pick_place_demo_with_meta`."""
     return record_pick_place_demo_with_meta(seed)[0]
 
 
-def record_pick_place_demo_with_meta(seed: SeedLike) -> tuple[np.ndarray, dict[str, Any]]:
+def record_pick_place_demo_with_meta(seed: SeedLike) -> tuple[FloatArray, dict[str, Any]]:
     """A Pick-and-place demonstration and its task (`{"milestone_xyz": (3,), "target_xyz": (3,)}`).
 
     The Baxter grasps the block at the table centre, lifts it, carries it out to the lateral

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from silo.arrays import FloatArray
 from silo.demos.format import (
     DEFAULT_SPLITS,
     SPLITS,
@@ -37,7 +38,9 @@ __all__ = ["add_demos_subparser", "cmd_generate", "cmd_inspect", "summarize"]
 
 def add_demos_subparser(subparsers: Any) -> argparse.ArgumentParser:
     """Add `demos generate` and `demos inspect` to the `silo` command's subparsers."""
-    demos = subparsers.add_parser("demos", help="generate or inspect Baxter demonstration files")
+    demos: argparse.ArgumentParser = subparsers.add_parser(
+        "demos", help="generate or inspect Baxter demonstration files"
+    )
     sub = demos.add_subparsers(dest="demos_command", required=True)
 
     gen = sub.add_parser("generate", help="record a split of scripted Baxter demonstrations to HDF5")
@@ -104,7 +107,7 @@ def cmd_generate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _range(values: np.ndarray) -> dict[str, list[float]]:
+def _range(values: FloatArray) -> dict[str, list[float]]:
     return {
         "min": [round(float(v), 4) for v in values.min(axis=0)],
         "max": [round(float(v), 4) for v in values.max(axis=0)],

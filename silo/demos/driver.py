@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from silo.arrays import FloatArray
 from silo.envs.scene import TableScene
 
 __all__ = [
@@ -68,12 +69,13 @@ _Y_FLIP = np.diag([1.0, -1.0, 1.0])
 _HALF_TURN = np.diag([-1.0, -1.0, 1.0])
 
 
-def mirror_qpos(qpos: np.ndarray) -> np.ndarray:
+def mirror_qpos(qpos: FloatArray) -> FloatArray:
     """The other arm's joint angles for the mirror-image (y -> -y) pose."""
-    return np.asarray(qpos, dtype=float) * _MIRROR
+    mirrored: FloatArray = np.asarray(qpos, dtype=float) * _MIRROR
+    return mirrored
 
 
-def gripper_pitch_deg(xy: np.ndarray, arm: str = "right") -> float:
+def gripper_pitch_deg(xy: FloatArray, arm: str = "right") -> float:
     """Forward pitch (degrees, negative = fingertips ahead) the `arm` gripper uses at world xy.
 
     Zero within 0.70 m of the shoulder, then 2.9 degrees per cm (the least pitch that reaches
@@ -84,7 +86,7 @@ def gripper_pitch_deg(xy: np.ndarray, arm: str = "right") -> float:
     return -float(np.clip(290.0 * (dist - 0.70), 0.0, 50.0))
 
 
-def gripper_rotation(pitch_deg: float, spin_deg: float = 0.0, arm: str = "right") -> np.ndarray:
+def gripper_rotation(pitch_deg: float, spin_deg: float = 0.0, arm: str = "right") -> FloatArray:
     """World rotation (3x3) of the `arm` grip site: spun by `spin_deg` about its approach axis,
     then pitched by `pitch_deg` about world y.
 
@@ -94,7 +96,7 @@ def gripper_rotation(pitch_deg: float, spin_deg: float = 0.0, arm: str = "right"
     a, b = np.radians(pitch_deg), np.radians(spin_deg if arm == "right" else -spin_deg)
     rot_y = np.array([[np.cos(a), 0.0, np.sin(a)], [0.0, 1.0, 0.0], [-np.sin(a), 0.0, np.cos(a)]])
     rot_z = np.array([[np.cos(b), -np.sin(b), 0.0], [np.sin(b), np.cos(b), 0.0], [0.0, 0.0, 1.0]])
-    rot = rot_y @ _DOWN @ rot_z
+    rot: FloatArray = rot_y @ _DOWN @ rot_z
     return rot if arm == "right" else _Y_FLIP @ rot @ _Y_FLIP @ _HALF_TURN
 
 
@@ -117,7 +119,7 @@ class BaxterDriver:
         """Where `step` turns the gripper's spin to (at most `_SPIN_RATE_DEG` a step); 0 after reset."""
         self.pitch_override_deg: float | None = None
         """A fixed pitch instead of `gripper_pitch_deg` (None after reset)."""
-        self.trace: list[np.ndarray] = []
+        self.trace: list[FloatArray] = []
         self.anchors: list[int] = []
         """Indices into `trace` that the keyframes must keep (see `mark`)."""
 
@@ -129,7 +131,7 @@ class BaxterDriver:
     def _ctrl(self) -> Any:
         return self._robot.part_controllers[self.arm]
 
-    def reset(self, block_xyz: np.ndarray, arm: str, right_qpos: np.ndarray) -> None:
+    def reset(self, block_xyz: FloatArray, arm: str, right_qpos: FloatArray) -> None:
         """Start an episode: block upright at `block_xyz` (world m); `arm` works, starting from
         `right_qpos` (mirrored for the left arm), the other arm is parked."""
         self.arm = arm
@@ -171,20 +173,20 @@ class BaxterDriver:
         self.anchors.append(len(self.trace) - 1)
 
     # -- state --------------------------------------------------------------------------------
-    def site_pos(self) -> np.ndarray:
+    def site_pos(self) -> FloatArray:
         """The working grip site's world position (m)."""
         return np.array(self.env.sim.data.site_xpos[self._site_id])
 
-    def site_rot(self) -> np.ndarray:
+    def site_rot(self) -> FloatArray:
         """The working grip site's world rotation (3x3)."""
         return np.array(self.env.sim.data.site_xmat[self._site_id]).reshape(3, 3)
 
-    def block_pose(self) -> np.ndarray:
+    def block_pose(self) -> FloatArray:
         """The block's world pose: xyz (m) + quaternion wxyz, shape (7,)."""
         return self.env.block_pose()
 
     @property
-    def command(self) -> np.ndarray:
+    def command(self) -> FloatArray:
         """The commanded grip-site position (world m)."""
         return self._cmd.copy()
 
@@ -193,7 +195,7 @@ class BaxterDriver:
         """The commanded gripper pitch (degrees)."""
         return self._pitch_deg
 
-    def pitch_at(self, xy: np.ndarray) -> float:
+    def pitch_at(self, xy: FloatArray) -> float:
         """The pitch (degrees) `step` heads for with the command at world xy."""
         return gripper_pitch_deg(xy, self.arm) if self.pitch_override_deg is None else self.pitch_override_deg
 
@@ -217,7 +219,7 @@ class BaxterDriver:
         return -lowest
 
     # -- motion -------------------------------------------------------------------------------
-    def step(self, target_xyz: np.ndarray, grip: float, max_step_m: float) -> None:
+    def step(self, target_xyz: FloatArray, grip: float, max_step_m: float) -> None:
         """One control step: the command moves <= `max_step_m` towards `target_xyz`.
 
         `grip` is the gripper action (-1 opens, +1 closes, 0.2 of the range per step).
@@ -242,7 +244,7 @@ class BaxterDriver:
         self.trace.append(self.env.block_pose())
 
     def move_to(
-        self, target_xyz: np.ndarray, grip: float, max_step_m: float, tol_m: float = 0.004, max_steps: int = 80
+        self, target_xyz: FloatArray, grip: float, max_step_m: float, tol_m: float = 0.004, max_steps: int = 80
     ) -> bool:
         """Step until the command is at `target_xyz` and the site within `tol_m` of it; returns
         whether that happened within `max_steps`. Fast; the arm may swing ~1 cm past."""
@@ -255,7 +257,7 @@ class BaxterDriver:
 
     def glide_to(
         self,
-        target_fn: Callable[[], np.ndarray],
+        target_fn: Callable[[], FloatArray],
         grip: float,
         max_speed_m: float,
         tol_m: float = 0.003,

@@ -33,6 +33,7 @@ from typing import Any
 import h5py
 import numpy as np
 
+from silo.arrays import FloatArray
 from silo.tasks import DEFAULT_SPLITS, TASK_NAMES, SplitSpec, task_spec
 from silo.tasks import TASKS as TASK_SPECS
 
@@ -79,18 +80,18 @@ class Demonstration:
     its position in its file; `meta` holds the per-demo attributes (seed, sampled goal, ...).
     """
 
-    frames: np.ndarray
+    frames: FloatArray
     task: str
     index: int
     meta: dict[str, Any] = field(default_factory=dict)
 
     @property
-    def positions(self) -> np.ndarray:
+    def positions(self) -> FloatArray:
         """Block positions (T, 3), world metres: the embedding SILO's sub-goals use."""
         return self.frames[:, :3]
 
     @property
-    def quaternions(self) -> np.ndarray:
+    def quaternions(self) -> FloatArray:
         """Block orientations (T, 4), unit quaternions w-x-y-z."""
         return self.frames[:, 3:]
 
@@ -156,7 +157,7 @@ def _from_attr(value: Any) -> Any:
 
 def save_demos(
     path: str | os.PathLike[str],
-    demos: Sequence[Demonstration | np.ndarray],
+    demos: Sequence[Demonstration | FloatArray],
     task: str,
     split: str,
     seed: int,

@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from silo.arrays import BoolArray, FloatArray, IntArray
 from silo.envs import furniture_layout as lay
 
 FRAME_SPACING_M = 0.025
@@ -54,7 +55,7 @@ DENSE_SAMPLES = 2000
 MAX_TRIES = 200
 
 
-def _slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:
+def _slerp(q0: FloatArray, q1: FloatArray, u: FloatArray) -> FloatArray:
     """Spherical interpolation between unit quaternions for u (N,) in [0, 1]: (N, 4)."""
     if np.dot(q0, q1) < 0:
         q1 = -q1
@@ -62,7 +63,7 @@ def _slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:
     return lay.canonical_quat(lay.quat_mul(lay.quat_from_rotvec(u[:, None] * rel), q0[None, :]))
 
 
-def phase_path(start: np.ndarray, goal: np.ndarray, apex: np.ndarray, tilt_rotvec: np.ndarray) -> np.ndarray:
+def phase_path(start: FloatArray, goal: FloatArray, apex: FloatArray, tilt_rotvec: FloatArray) -> FloatArray:
     """Dense poses (DENSE_SAMPLES, 7) from `start` to `goal` with the excursion to `apex`.
 
     Position, straight segments evenly sampled by length: start -> LIFT_M up -> CARRY_Z just
@@ -88,7 +89,7 @@ def phase_path(start: np.ndarray, goal: np.ndarray, apex: np.ndarray, tilt_rotve
     return np.concatenate([pos, lay.canonical_quat(lay.quat_mul(tilt, quat))], axis=1)
 
 
-def pick_frames(poses: np.ndarray, spacing_m: float = FRAME_SPACING_M) -> np.ndarray:
+def pick_frames(poses: FloatArray, spacing_m: float = FRAME_SPACING_M) -> IntArray:
     """Indices into dense `poses` (N, 7): the first, one per `spacing_m` of keypoint travel, the last."""
     kp = lay.keypoints(poses).reshape(len(poses), 3, 3)
     step = np.max(np.linalg.norm(np.diff(kp, axis=0), axis=2), axis=1)
@@ -97,10 +98,11 @@ def pick_frames(poses: np.ndarray, spacing_m: float = FRAME_SPACING_M) -> np.nda
     idx = np.searchsorted(travel, marks)
     if len(idx) and travel[-1] - travel[idx[-1]] < 0.3 * spacing_m:
         idx = idx[:-1]  # too close to the goal frame to be a separate sub-goal
-    return np.unique(np.concatenate([[0], idx, [len(poses) - 1]]))
+    picked: IntArray = np.unique(np.concatenate([[0], idx, [len(poses) - 1]]))
+    return picked
 
 
-def longest_run(mask: np.ndarray) -> int:
+def longest_run(mask: BoolArray) -> int:
     """The longest run of consecutive True values in a boolean mask."""
     best = run = 0
     for value in np.asarray(mask, dtype=bool):
@@ -109,7 +111,7 @@ def longest_run(mask: np.ndarray) -> int:
     return best
 
 
-def _phase_frames(rng: np.random.Generator, start: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _phase_frames(rng: np.random.Generator, start: FloatArray, goal: FloatArray) -> tuple[FloatArray, FloatArray]:
     """(frames (T, 7), apex (3,)) of one phase whose excursion satisfies the module's skip rule."""
     along = goal[:2] - start[:2]
     side = np.array([-along[1], along[0]]) / max(float(np.linalg.norm(along)), 1e-9)
@@ -127,7 +129,7 @@ def _phase_frames(rng: np.random.Generator, start: np.ndarray, goal: np.ndarray)
     raise RuntimeError(f"no excursion from {start[:3]} met the skip rule in {MAX_TRIES} tries")
 
 
-def record_furniture_demo_with_meta(seed: int) -> tuple[np.ndarray, dict[str, Any]]:
+def record_furniture_demo_with_meta(seed: int) -> tuple[FloatArray, dict[str, Any]]:
     """One demonstration from its integer seed: (frames (T, 7) float32, meta); deterministic."""
     rng = np.random.default_rng(int(seed))
     start_a, start_b = lay.sample_start_poses(rng)

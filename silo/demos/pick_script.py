@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from silo.arrays import FloatArray
 from silo.demos.driver import PICK_INIT_QPOS, BaxterDriver
 from silo.envs import geometry as geo
 
@@ -41,7 +42,7 @@ OUT_OF_REACH_MARGIN_M = 0.01
 to 2 cm beyond the box are feasible in principle, but only with the block pressed to its edge)."""
 
 
-def sample_task(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def sample_task(rng: np.random.Generator) -> tuple[FloatArray, FloatArray]:
     """Milestone and target block-centre positions (world xyz, m)."""
     side = 1.0 if rng.uniform() < 0.5 else -1.0
     milestone = np.array(
@@ -61,11 +62,11 @@ def sample_task(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     return milestone, target
 
 
-def _carry(driver: BaxterDriver, block_goal: np.ndarray, max_steps: int, tol_m: float = 0.003) -> bool:
+def _carry(driver: BaxterDriver, block_goal: FloatArray, max_steps: int, tol_m: float = 0.003) -> bool:
     """Glide the held block's centre to `block_goal` (the site's goal follows how the block sits
     in the grasp right now, so a slip is corrected too)."""
 
-    def site_goal() -> np.ndarray:
+    def site_goal() -> FloatArray:
         return block_goal - (driver.block_pose()[:3] - driver.site_pos())
 
     return driver.glide_to(site_goal, 1.0, CARRY_SPEED_M, tol_m=tol_m, max_steps=max_steps, settle=tol_m < 0.005)
@@ -89,7 +90,7 @@ def run(driver: BaxterDriver, rng: np.random.Generator) -> dict[str, Any]:
 
 
 def longest_out_of_reach_run(
-    frames: np.ndarray, reach_y: float = geo.PICK_REACH_Y_DEFAULT, margin_m: float = OUT_OF_REACH_MARGIN_M
+    frames: FloatArray, reach_y: float = geo.PICK_REACH_Y_DEFAULT, margin_m: float = OUT_OF_REACH_MARGIN_M
 ) -> int:
     """The most consecutive frames (T, >= 2) with |y| > reach_y + margin_m (0 if none)."""
     out = np.abs(np.asarray(frames)[:, 1]) > reach_y + margin_m
@@ -97,7 +98,7 @@ def longest_out_of_reach_run(
     return int(runs.max())
 
 
-def check(frames: np.ndarray, meta: dict[str, Any]) -> str | None:
+def check(frames: FloatArray, meta: dict[str, Any]) -> str | None:
     """None if the pick-and-place demonstration is usable, else what is wrong with it."""
     if len(frames) < 4:
         return f"only {len(frames)} frames"

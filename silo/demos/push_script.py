@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from silo.arrays import BoolArray, FloatArray
 from silo.demos.driver import PUSH_INIT_QPOS, BaxterDriver
 from silo.envs import geometry as geo
 
@@ -60,7 +61,7 @@ a sideways leg, and squaring it up in the next leg then shifts it ~1 cm sideways
 (tried from -8 to 8 mm) keeps the turn to a few degrees."""
 
 
-def sample_task(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def sample_task(rng: np.random.Generator) -> tuple[FloatArray, FloatArray]:
     """Block start (xyz, uniform in the start disc) and goal (xy, uniform in the goal box)."""
     r = geo.PUSH_START_RADIUS_M * np.sqrt(rng.uniform())
     theta = rng.uniform(0.0, 2.0 * np.pi)
@@ -69,23 +70,23 @@ def sample_task(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     return start, goal
 
 
-def arm_for(start_xy: np.ndarray, goal_xy: np.ndarray) -> str:
+def arm_for(start_xy: FloatArray, goal_xy: FloatArray) -> str:
     """The sideways leg pushes from the side away from the goal's y: the right arm pushes
     towards +y, the left towards -y."""
     return "right" if goal_xy[1] >= start_xy[1] else "left"
 
 
-def _at(xy: np.ndarray, z: float) -> np.ndarray:
+def _at(xy: FloatArray, z: float) -> FloatArray:
     return np.array([xy[0], xy[1], z])
 
 
-def _site_z(driver: BaxterDriver, xy: np.ndarray, clearance_m: float) -> float:
+def _site_z(driver: BaxterDriver, xy: FloatArray, clearance_m: float) -> float:
     """Grip-site height putting the fingers `clearance_m` above the table with the command at xy."""
     drop = driver.finger_drop_m(driver.pitch_at(xy), driver.spin_target_deg)
     return geo.TABLE_TOP_Z + clearance_m + drop
 
 
-def _spin_for_face(driver: BaxterDriver, xy: np.ndarray, face_angle: float) -> float:
+def _spin_for_face(driver: BaxterDriver, xy: FloatArray, face_angle: float) -> float:
     """The spin (degrees) turning the fingers' pair face to the horizontal angle `face_angle`
     (radians) with the command at xy.
 
@@ -100,7 +101,7 @@ def _spin_for_face(driver: BaxterDriver, xy: np.ndarray, face_angle: float) -> f
     return (spin - low) % 180.0 + low
 
 
-def _reposition(driver: BaxterDriver, direction: np.ndarray) -> None:
+def _reposition(driver: BaxterDriver, direction: FloatArray) -> None:
     """Back off the block, lift over it, face `direction` and lower the fingers behind it."""
     block = driver.block_pose()[:2]
     here = driver.site_pos()[:2]
@@ -120,7 +121,7 @@ def _reposition(driver: BaxterDriver, direction: np.ndarray) -> None:
     )
 
 
-def _side_offset(direction: np.ndarray) -> float:
+def _side_offset(direction: FloatArray) -> float:
     """Where across a leg to push: `SIDEWAYS_BACK_M` behind (-x) the block's centre on sideways
     legs, at the centre otherwise (in the leg's `across` coordinate)."""
     across_x = -float(direction[1])
@@ -128,7 +129,7 @@ def _side_offset(direction: np.ndarray) -> float:
 
 
 def _push_line(
-    driver: BaxterDriver, point: np.ndarray, direction: np.ndarray, steer: bool = False, max_steps: int = 70
+    driver: BaxterDriver, point: FloatArray, direction: FloatArray, steer: bool = False, max_steps: int = 70
 ) -> None:
     """Push the block along the line through `point` with unit `direction` until its centre
     reaches `point`.
@@ -199,19 +200,19 @@ MAX_HIDDEN_RUN = 4
 next sub-goal among the next 5 frames, so it can skip at most 4 unreachable ones."""
 
 
-def obstacle_overlaps(frames: np.ndarray) -> np.ndarray:
+def obstacle_overlaps(frames: FloatArray) -> BoolArray:
     """Per frame, whether the block's square overlaps the obstacle's square (axis-aligned, xy)."""
     centre = geo.push_obstacle_center()[:2]
     reach = geo.BLOCK_HALF_SIZE[:2] + geo.OBSTACLE_HALF_SIZE[:2]
-    return np.all(np.abs(np.asarray(frames)[:, :2] - centre) < reach, axis=1)
+    return np.asarray(np.all(np.abs(np.asarray(frames)[:, :2] - centre) < reach, axis=1), dtype=np.bool_)
 
 
-def footprint_overlap(frames: np.ndarray) -> bool:
+def footprint_overlap(frames: FloatArray) -> bool:
     """Whether some frame's block square overlaps the obstacle's square."""
     return bool(obstacle_overlaps(frames).any())
 
 
-def longest_run(flags: np.ndarray) -> int:
+def longest_run(flags: BoolArray) -> int:
     """The longest run of consecutive True values."""
     best = run = 0
     for flag in flags:
@@ -220,13 +221,13 @@ def longest_run(flags: np.ndarray) -> int:
     return best
 
 
-def upright(quat_wxyz: np.ndarray, max_tilt_deg: float = 10.0) -> bool:
+def upright(quat_wxyz: FloatArray, max_tilt_deg: float = 10.0) -> bool:
     """Whether the block's z axis is within `max_tilt_deg` of vertical."""
     _, x, y, _ = (float(v) for v in quat_wxyz)
-    return 1.0 - 2.0 * (x * x + y * y) > np.cos(np.radians(max_tilt_deg))
+    return bool(1.0 - 2.0 * (x * x + y * y) > np.cos(np.radians(max_tilt_deg)))
 
 
-def check(frames: np.ndarray, meta: dict[str, Any]) -> str | None:
+def check(frames: FloatArray, meta: dict[str, Any]) -> str | None:
     """None if the push demonstration is usable, else what is wrong with it."""
     if len(frames) < 4:
         return f"only {len(frames)} frames"

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from silo.arrays import FloatArray
 from silo.envs import geometry as geo
 from silo.envs.real_twin import BLOCK_START_XY, OBSTACLE_HALF_SIZE, obstacle_center, sample_goal_xy
 
@@ -73,7 +74,7 @@ _SAMPLES = 400
 """Points per spline segment used to measure arc length."""
 
 
-def _catmull_rom(knots: np.ndarray, samples: int = _SAMPLES) -> np.ndarray:
+def _catmull_rom(knots: FloatArray, samples: int = _SAMPLES) -> FloatArray:
     """Dense points (N, 2) of the centripetal Catmull-Rom spline through `knots` (K, 2), ends included."""
     pts = np.vstack([2 * knots[0] - knots[1], knots, 2 * knots[-1] - knots[-2]])
     out = []
@@ -94,26 +95,29 @@ def _catmull_rom(knots: np.ndarray, samples: int = _SAMPLES) -> np.ndarray:
     return np.vstack(out)
 
 
-def _wobble(a: np.ndarray, b: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+def _wobble(a: FloatArray, b: FloatArray, rng: np.random.Generator) -> FloatArray:
     """The midpoint of a-b moved up to `WOBBLE_M` across the line."""
     direction = (b - a) / np.linalg.norm(b - a)
-    return (a + b) / 2 + np.array([-direction[1], direction[0]]) * rng.uniform(-WOBBLE_M, WOBBLE_M)
+    mid: FloatArray = (a + b) / 2 + np.array([-direction[1], direction[0]]) * rng.uniform(-WOBBLE_M, WOBBLE_M)
+    return mid
 
 
-def _paced(rng: np.random.Generator, n: int, s_from: float, s_to: float) -> np.ndarray:
+def _paced(rng: np.random.Generator, n: int, s_from: float, s_to: float) -> FloatArray:
     """Arc-length positions (n,) after `s_from` up to `s_to` (the last), at an irregular pace."""
     gaps = rng.uniform(*GAP_FACTOR_RANGE, size=n)
-    return s_from + np.cumsum(gaps) / gaps.sum() * (s_to - s_from)
+    arc: FloatArray = s_from + np.cumsum(gaps) / gaps.sum() * (s_to - s_from)
+    return arc
 
 
-def _jitter(rng: np.random.Generator, n: int) -> np.ndarray:
+def _jitter(rng: np.random.Generator, n: int) -> FloatArray:
     """(n, 2) xy measurement noise, Gaussian with each vector's length clipped at `JITTER_MAX_M`."""
     noise = rng.normal(0.0, JITTER_SIGMA_M, size=(n, 2))
     norms = np.linalg.norm(noise, axis=1, keepdims=True)
-    return noise * np.minimum(1.0, JITTER_MAX_M / np.maximum(norms, 1e-12))
+    clipped: FloatArray = noise * np.minimum(1.0, JITTER_MAX_M / np.maximum(norms, 1e-12))
+    return clipped
 
 
-def record_demo(seed: int) -> tuple[np.ndarray, dict[str, Any]]:
+def record_demo(seed: int) -> tuple[FloatArray, dict[str, Any]]:
     """One demonstration from its integer seed: frames (T, 7) float32 and its sampled task.
 
     The meta dict holds `goal_xy` (2,), the goal the path ends at before jitter, and `cross_xy`
@@ -143,7 +147,7 @@ def record_demo(seed: int) -> tuple[np.ndarray, dict[str, Any]]:
     return frames.astype(np.float32), {"goal_xy": goal, "cross_xy": cross}
 
 
-def path_crosses_box(positions: np.ndarray, center: np.ndarray, half_size: np.ndarray) -> bool:
+def path_crosses_box(positions: FloatArray, center: FloatArray, half_size: FloatArray) -> bool:
     """Whether the polyline through `positions` (T, >=2) enters the axis-aligned xy box.
 
     Used to check that every demonstration goes through the obstacle's footprint (with the
@@ -168,6 +172,6 @@ def path_crosses_box(positions: np.ndarray, center: np.ndarray, half_size: np.nd
     return False
 
 
-def obstacle_footprint() -> tuple[np.ndarray, np.ndarray]:
+def obstacle_footprint() -> tuple[FloatArray, FloatArray]:
     """(centre xy, half-sizes xy) of the obstacle that the demonstrations all cross (m)."""
     return obstacle_center()[:2], OBSTACLE_HALF_SIZE[:2].copy()

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from silo.arrays import FloatArray
 from silo.demos.format import DEFAULT_SPLITS, SPLITS, TASKS, Demonstration, split_spec
 from silo.tasks import load, task_spec
 
@@ -26,7 +27,7 @@ def demo_seeds(seed: int, num: int) -> list[int]:
     return [int(child.generate_state(1, dtype=np.uint32)[0]) for child in children]
 
 
-def record_demo(task: str, seed: int) -> tuple[np.ndarray, dict[str, Any]]:
+def record_demo(task: str, seed: int) -> tuple[FloatArray, dict[str, Any]]:
     """Record one demonstration of `task` from its integer seed: (frames (T, 7), meta), with the
     task's recorder (`silo.tasks.TaskSpec.recorder`, imported now: it may need a simulator)."""
     frames, meta = load(task_spec(task).recorder)(seed)

@@ -36,10 +36,11 @@ import sys
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
+from silo.arrays import FloatArray, ImageArray, IntArray
 from silo.demos.format import SPLITS, TASKS, Demonstration, save_demos
 
 __all__ = [
@@ -103,8 +104,8 @@ class TagPose:
     """One detection: the tag's pose in the camera frame (R (3, 3), t (3,) m) and its quality."""
 
     tag_id: int
-    rotation: np.ndarray
-    translation: np.ndarray
+    rotation: FloatArray
+    translation: FloatArray
     decision_margin: float
     hamming: int
 
@@ -119,14 +120,14 @@ class VideoTrack:
     """
 
     source: str
-    frames: np.ndarray
-    frame_indices: np.ndarray
+    frames: FloatArray
+    frame_indices: IntArray
     lost: list[int] = field(default_factory=list)
     num_read: int = 0
     num_detected: int = 0
 
 
-def parse_vector(text: str, n: int | Sequence[int], what: str = "value") -> np.ndarray:
+def parse_vector(text: str, n: int | Sequence[int], what: str = "value") -> FloatArray:
     """`text` as comma- (or space-) separated finite floats; `n` is the allowed count(s)."""
     counts = (n,) if isinstance(n, int) else tuple(n)
     parts = [p for p in re.split(r"[,\s]+", text.strip()) if p]
@@ -153,7 +154,7 @@ def parse_intrinsics(text: str) -> CameraIntrinsics:
     return CameraIntrinsics(fx, fy, cx, cy)
 
 
-def quat_to_mat(q: np.ndarray) -> np.ndarray:
+def quat_to_mat(q: FloatArray) -> FloatArray:
     """Rotation matrix of the quaternion w-x-y-z `q` (normalised first; must be non-zero)."""
     norm = float(np.linalg.norm(q))
     if norm < 1e-9:
@@ -168,7 +169,7 @@ def quat_to_mat(q: np.ndarray) -> np.ndarray:
     )
 
 
-def mat_to_quat(rot: np.ndarray) -> np.ndarray:
+def mat_to_quat(rot: FloatArray) -> FloatArray:
     """Unit quaternion w-x-y-z (w >= 0) of the rotation matrix `rot` (3, 3)."""
     m = np.asarray(rot, dtype=np.float64)
     trace = m[0, 0] + m[1, 1] + m[2, 2]
@@ -184,11 +185,11 @@ def mat_to_quat(rot: np.ndarray) -> np.ndarray:
     else:
         s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
         q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
-    quat = np.array(q) / np.linalg.norm(q)
+    quat: FloatArray = np.array(q) / np.linalg.norm(q)
     return quat if quat[0] >= 0 else -quat
 
 
-def parse_camera_pose(text: str) -> np.ndarray:
+def parse_camera_pose(text: str) -> FloatArray:
     """T_world_camera (4, 4) from 16 numbers (row-major) or ``x,y,z,qw,qx,qy,qz`` (m, quaternion).
 
     A 4x4 must have a proper rotation (orthonormal, det +1, within `ROTATION_TOL`) and last row
@@ -209,7 +210,7 @@ def parse_camera_pose(text: str) -> np.ndarray:
     return pose
 
 
-def object_frame(tag: TagPose, camera_pose: np.ndarray, tag_offset_m: np.ndarray) -> np.ndarray:
+def object_frame(tag: TagPose, camera_pose: FloatArray, tag_offset_m: FloatArray) -> FloatArray:
     """The object's frame (7,): world xyz (m) of tag pose + offset, quaternion w-x-y-z of the object.
 
     position = T_world_camera (t + R offset); orientation = R_world_camera R R_TAG_OBJECT.
@@ -247,7 +248,7 @@ def release_detector(detector: Any) -> None:
 def _detector_class() -> type:
     import pupil_apriltags
 
-    class _Detector(pupil_apriltags.Detector):  # type: ignore[misc,name-defined]
+    class _Detector(pupil_apriltags.Detector):  # type: ignore[misc]  # pupil_apriltags ships no types: its classes are Any
         def __del__(self) -> None:
             release_detector(self)
 
@@ -283,7 +284,7 @@ class TagDetector:
             raise RecordVideoError(f"--tag-family {family!r}: {exc}") from None
         self.family, self.tag_size_m, self.intrinsics, self.tag_id = family, tag_size_m, intrinsics, tag_id
 
-    def detect(self, gray: np.ndarray) -> TagPose | None:
+    def detect(self, gray: ImageArray) -> TagPose | None:
         """The wanted tag's pose in `gray` (H, W) uint8, or None if it is not (reliably) seen."""
         found = self._detector.detect(
             np.ascontiguousarray(gray, dtype=np.uint8),
@@ -312,7 +313,7 @@ def _natural_key(path: Path) -> list[Any]:
     return [int(p) if p.isdigit() else p.lower() for p in re.split(r"(\d+)", path.name)]
 
 
-def read_frames(path: str | Path) -> Iterator[np.ndarray]:
+def read_frames(path: str | Path) -> Iterator[ImageArray]:
     """Grayscale uint8 frames (H, W) of a video file or of the images in a folder, in order.
 
     Raises RecordVideoError for a missing path, a folder without image files, an unreadable
@@ -333,7 +334,7 @@ def read_frames(path: str | Path) -> Iterator[np.ndarray]:
             gray = cv2.imread(str(image), cv2.IMREAD_GRAYSCALE)
             if gray is None:
                 raise RecordVideoError(f"INPUT {p}: cannot read image {image.name}")
-            yield gray
+            yield cast(ImageArray, gray)  # IMREAD_GRAYSCALE reads 8 bits per pixel
         return
     capture = cv2.VideoCapture(str(p))
     try:
@@ -343,12 +344,13 @@ def read_frames(path: str | Path) -> Iterator[np.ndarray]:
             ok, frame = capture.read()
             if not ok:
                 break
-            yield frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+            gray = frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+            yield cast(ImageArray, gray)  # OpenCV decodes video frames to 8 bits per channel
     finally:
         capture.release()
 
 
-def thin_by_spacing(positions: np.ndarray, spacing_m: float, final_min_m: float = 0.01) -> np.ndarray:
+def thin_by_spacing(positions: FloatArray, spacing_m: float, final_min_m: float = 0.01) -> IntArray:
     """Indices into `positions` (T, 3) keeping one frame per `spacing_m` of block travel.
 
     Keeps the first frame, each frame >= `spacing_m` (straight line, so detection jitter of a
@@ -373,7 +375,7 @@ def thin_by_spacing(positions: np.ndarray, spacing_m: float, final_min_m: float 
 def track_video(
     path: str | Path,
     detector: TagDetector,
-    camera_pose: np.ndarray | None = None,
+    camera_pose: FloatArray | None = None,
     tag_offset_m: Sequence[float] = (0.0, 0.0, 0.0),
     min_frames: int = 2,
     frame_spacing_m: float = 0.0,
@@ -458,7 +460,7 @@ def _spacing(text: str) -> float:
 
 def add_record_video_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Add `record-video` to the `silo demos` subparsers (see the module docstring)."""
-    rec = subparsers.add_parser(
+    rec: argparse.ArgumentParser = subparsers.add_parser(
         "record-video", help="record demonstrations from videos of an AprilTag on the block (paper App. A.3)"
     )
     rec.add_argument("inputs", nargs="+", metavar="INPUT", help="video file or folder of images; one demo each")
