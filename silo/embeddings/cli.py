@@ -27,7 +27,9 @@ TASKS = ("obstacle-push", "pick-and-place")
 
 def add_embeddings_subparser(subparsers: Any) -> argparse.ArgumentParser:
     """Add `embeddings collect` and `embeddings train` to the `silo` command's subparsers."""
-    emb = subparsers.add_parser("embeddings", help="collect frames for and train the 3D position predictor")
+    emb: argparse.ArgumentParser = subparsers.add_parser(
+        "embeddings", help="collect frames for and train the 3D position predictor"
+    )
     sub = emb.add_subparsers(dest="embeddings_command", required=True)
 
     col = sub.add_parser("collect", help="render frames paired with the block's true xyz to a .npz")

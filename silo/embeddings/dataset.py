@@ -32,6 +32,8 @@ from typing import Any
 
 import numpy as np
 
+from silo.arrays import AnyArray, FloatArray, ImageArray, IntArray
+
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import mujoco
@@ -127,7 +129,7 @@ class SceneCamera:
         self._cam.azimuth = self.spec.azimuth_deg
         self._cam.elevation = self.spec.elevation_deg
 
-    def render(self) -> np.ndarray:
+    def render(self) -> ImageArray:
         if self._renderer is None:
             raise RuntimeError("SceneCamera.render after close")
         self._renderer.update_scene(self.data, camera=self._cam)
@@ -144,9 +146,9 @@ class SceneCamera:
 class Frames:
     """A data set: images (N, H, W, 3) uint8, positions (N, 3) float32 m, episodes (N,) int32."""
 
-    images: np.ndarray
-    positions: np.ndarray
-    episodes: np.ndarray
+    images: ImageArray
+    positions: FloatArray
+    episodes: IntArray
     task: str
     camera: CameraSpec
 
@@ -155,11 +157,11 @@ class Frames:
 
 
 # -- collection -------------------------------------------------------------------------------
-def _yaw_quat(yaw: float) -> np.ndarray:
+def _yaw_quat(yaw: float) -> FloatArray:
     return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
 
 
-def _sample_placement(task: Any, mode: str, rng: np.random.Generator, eef: np.ndarray) -> np.ndarray:
+def _sample_placement(task: Any, mode: str, rng: np.random.Generator, eef: FloatArray) -> FloatArray:
     """A block centre (3,) for `mode` ("region" or "near_gripper") clear of any obstacle."""
     from silo.envs.geometry import BLOCK_REST_Z
 
@@ -183,7 +185,7 @@ def _sample_placement(task: Any, mode: str, rng: np.random.Generator, eef: np.nd
     raise RuntimeError(f"{task.task_id}: no block placement clear of the obstacle")  # pragma: no cover
 
 
-def _waypoint_action(task: Any, eef: np.ndarray, target: np.ndarray, grip: float, rng: np.random.Generator) -> Any:
+def _waypoint_action(task: Any, eef: FloatArray, target: FloatArray, grip: float, rng: np.random.Generator) -> Any:
     """The task action moving the gripper toward `target` (world m), with some noise."""
     move = np.clip((target - eef) / 0.05 + rng.normal(0.0, 0.3, size=3), -1.0, 1.0)
     if task.task_id == "obstacle-push":
@@ -317,7 +319,7 @@ def save_frames(frames: Frames, path: str | Path) -> None:
     """Write `frames` to a compressed `.npz` at `path` atomically (validated first)."""
     path = Path(path)
     _validate(path, frames.images, frames.positions, frames.episodes)
-    arrays = {
+    arrays: dict[str, AnyArray] = {
         "images": frames.images,
         "positions": frames.positions.astype(np.float32),
         "episodes": frames.episodes.astype(np.int32),
@@ -372,7 +374,7 @@ def load_many(paths: Sequence[str | Path]) -> Frames:
     )
 
 
-def _validate(path: Path, images: np.ndarray, positions: np.ndarray, episodes: np.ndarray) -> None:
+def _validate(path: Path, images: AnyArray, positions: AnyArray, episodes: AnyArray) -> None:
     if images.dtype != np.uint8 or images.ndim != 4 or images.shape[3] != 3:
         raise ValueError(f"{path}: field 'images' must be (N, H, W, 3) uint8, got {images.shape} {images.dtype}")
     if images.shape[1:3] != (IMAGE_SIZE, IMAGE_SIZE):

@@ -23,19 +23,20 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from silo.arrays import FloatArray, ImageArray
 from silo.embeddings.dataset import IMAGE_SIZE, STEPS_PER_FRAME, CameraSpec, Frames, SceneCamera, save_frames
 
 __all__ = ["collect_from_policies"]
 
 
-class _Recorder(gym.Wrapper[np.ndarray, np.ndarray, np.ndarray, np.ndarray]):
+class _Recorder(gym.Wrapper[FloatArray, FloatArray, FloatArray, FloatArray]):
     """Renders the camera at reset and every `STEPS_PER_FRAME` steps while `want` frames are still due."""
 
     def __init__(self, env: Any, camera: CameraSpec | None) -> None:
         super().__init__(env)
         self.camera = SceneCamera(env.unwrapped.scene, camera, IMAGE_SIZE)
-        self.images: list[np.ndarray] = []
-        self.positions: list[np.ndarray] = []
+        self.images: list[ImageArray] = []
+        self.positions: list[FloatArray] = []
         self.episodes: list[int] = []
         self.episode = -1
         self.want = 0
@@ -60,7 +61,7 @@ class _Recorder(gym.Wrapper[np.ndarray, np.ndarray, np.ndarray, np.ndarray]):
         self._see()
         return out
 
-    def step(self, action: np.ndarray) -> Any:
+    def step(self, action: FloatArray) -> Any:
         out = self.env.step(action)
         self._steps += 1
         if self._steps % STEPS_PER_FRAME == 0:

@@ -30,6 +30,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from silo.arrays import FloatArray, ImageArray, IntArray
 from silo.embeddings.dataset import (
     IMAGE_SIZE,
     CameraSpec,
@@ -70,10 +71,11 @@ class PositionCNN(torch.nn.Module):
         self.size, self.channels, self.hidden = size, channels, hidden
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        return self.head(self.conv(images))
+        xyz: torch.Tensor = self.head(self.conv(images))
+        return xyz
 
 
-def _to_tensor(images: np.ndarray) -> torch.Tensor:
+def _to_tensor(images: ImageArray) -> torch.Tensor:
     """(N, H, W, 3) uint8 -> (N, 3, H, W) float32 in [-1, 1].
 
     Centred, not [0, 1]: the frames are mostly the white table, and uncentred inputs left the
@@ -86,11 +88,11 @@ def _to_tensor(images: np.ndarray) -> torch.Tensor:
 class Normaliser:
     """Per-axis standardisation of xyz targets: z = (xyz - mean) / std, both (3,) metres."""
 
-    mean: np.ndarray
-    std: np.ndarray
+    mean: FloatArray
+    std: FloatArray
 
     @classmethod
-    def fit(cls, positions: np.ndarray) -> Normaliser:
+    def fit(cls, positions: FloatArray) -> Normaliser:
         return cls(positions.mean(axis=0).astype(np.float64), np.maximum(positions.std(axis=0), MIN_STD_M))
 
     def to_dict(self) -> dict[str, list[float]]:
@@ -108,7 +110,7 @@ class PositionPredictor:
     metrics: dict[str, Any] = field(default_factory=dict)
 
     @torch.no_grad()
-    def predict(self, images: np.ndarray, batch_size: int = 256) -> np.ndarray:
+    def predict(self, images: ImageArray, batch_size: int = 256) -> FloatArray:
         """World xyz (m, float64) of the block: (N, 3) for (N, H, W, 3) uint8, (3,) for one frame."""
         single = images.ndim == 3
         batch = images[None] if single else images
@@ -119,12 +121,12 @@ class PositionPredictor:
             )
         self.model.eval()
         out = [self.model(_to_tensor(batch[i : i + batch_size])).numpy() for i in range(0, len(batch), batch_size)]
-        xyz = np.concatenate(out).astype(np.float64) * self.normaliser.std + self.normaliser.mean
+        xyz: FloatArray = np.concatenate(out).astype(np.float64) * self.normaliser.std + self.normaliser.mean
         return xyz[0] if single else xyz
 
 
 # -- training ---------------------------------------------------------------------------------
-def split_episodes(episodes: np.ndarray, holdout: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+def split_episodes(episodes: IntArray, holdout: float, seed: int) -> tuple[IntArray, IntArray]:
     """Frame indices (train, held-out), holding out whole rollouts (about `holdout` of them)."""
     ids = np.unique(episodes)
     if len(ids) < 2:
@@ -137,7 +139,7 @@ def split_episodes(episodes: np.ndarray, holdout: float, seed: int) -> tuple[np.
     return np.flatnonzero(~mask), np.flatnonzero(mask)
 
 
-def error_stats_mm(pred: np.ndarray, true: np.ndarray) -> dict[str, float]:
+def error_stats_mm(pred: FloatArray, true: FloatArray) -> dict[str, float]:
     """Mean, median and 90th percentile of the Euclidean error, in millimetres."""
     err = np.linalg.norm(pred - true, axis=1) * 1000.0
     return {"mean_mm": float(err.mean()), "median_mm": float(np.median(err)), "p90_mm": float(np.percentile(err, 90))}
@@ -198,7 +200,7 @@ def train(
     if init_frames_unknown and (init is None or init_data is not None):
         raise ValueError("train: init_frames_unknown is for an init predictor given without init_data")
     source_sha256 = _labels_sha256(frames)
-    dropped_idx = np.zeros(0, dtype=np.int64)
+    dropped_idx: IntArray = np.zeros(0, dtype=np.int64)
     if init is not None and init_data is None and not init_frames_unknown:
         frames, dropped_idx = _as_trained(init, frames)  # the same file again: the same frames dropped
     if init is not None and init_data is not None:
@@ -301,7 +303,7 @@ def _labels_sha256(frames: Frames) -> str:
     return digest.hexdigest()
 
 
-def _as_trained(predictor: PositionPredictor, frames: Frames) -> tuple[Frames, np.ndarray]:
+def _as_trained(predictor: PositionPredictor, frames: Frames) -> tuple[Frames, IntArray]:
     """`frames` as `predictor` was trained on them, and the indices (into `frames`) left out.
 
     A predictor continued on new frames with `init_data` may have dropped some of them (identical
@@ -363,7 +365,7 @@ def _frame_digests(frames: Frames) -> list[bytes]:
     ]
 
 
-def _check_init_new_frames(init: PositionPredictor, frames: Frames, init_data: Frames) -> tuple[Frames, np.ndarray]:
+def _check_init_new_frames(init: PositionPredictor, frames: Frames, init_data: Frames) -> tuple[Frames, IntArray]:
     """`frames` less any frame also in `init_data`, and the indices (into `frames`) dropped.
 
     Raise ValueError unless `init_data` is what `init` was trained on, of the same task and camera
@@ -456,7 +458,7 @@ def load_predictor(path: str | Path) -> PositionPredictor:
 
 
 # -- the embedding ----------------------------------------------------------------------------
-class PositionPredictorEmbedding(gym.Wrapper[np.ndarray, np.ndarray, np.ndarray, np.ndarray]):
+class PositionPredictorEmbedding(gym.Wrapper[FloatArray, FloatArray, FloatArray, FloatArray]):
     """Replace `info["achieved_goal"]` by the predicted block xyz (m) on every reset and step.
 
     The wrapped env must be a robosuite-backed task (`env.unwrapped.scene`) of the predictor's
@@ -464,7 +466,7 @@ class PositionPredictorEmbedding(gym.Wrapper[np.ndarray, np.ndarray, np.ndarray,
     the simulator's xyz, and `last_frame` the (H, W, 3) uint8 frame the prediction came from.
     """
 
-    def __init__(self, env: gym.Env[np.ndarray, np.ndarray], predictor: PositionPredictor) -> None:
+    def __init__(self, env: gym.Env[FloatArray, FloatArray], predictor: PositionPredictor) -> None:
         super().__init__(env)
         task = env.unwrapped
         scene = getattr(task, "scene", None)
@@ -475,17 +477,17 @@ class PositionPredictorEmbedding(gym.Wrapper[np.ndarray, np.ndarray, np.ndarray,
             raise ValueError(f"position-predictor embedding: trained on {predictor.task!r}, env is {task_id!r}")
         self.predictor = predictor
         self.camera = SceneCamera(scene, predictor.camera, predictor.model.size)
-        self.last_frame: np.ndarray | None = None
+        self.last_frame: ImageArray | None = None
         self.record = False
         """When True, every frame of an episode and its true xyz are kept (`take_episode`)."""
-        self._frames: list[np.ndarray] = []
-        self._truth: list[np.ndarray] = []
+        self._frames: list[ImageArray] = []
+        self._truth: list[FloatArray] = []
 
     @property
     def max_episode_steps(self) -> int:
         return int(getattr(self.env, "max_episode_steps"))  # noqa: B009
 
-    def take_episode(self) -> tuple[np.ndarray, np.ndarray]:
+    def take_episode(self) -> tuple[ImageArray, FloatArray]:
         """The frames (T+1, H, W, 3) uint8 and true xyz (T+1, 3) of the episode since the last
         reset while `record` was on, one per `info["achieved_goal"]` the episode produced; the
         record is then emptied. Raises ValueError when nothing was recorded."""
@@ -509,11 +511,11 @@ class PositionPredictorEmbedding(gym.Wrapper[np.ndarray, np.ndarray, np.ndarray,
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
-    ) -> tuple[np.ndarray, dict[str, Any]]:
+    ) -> tuple[FloatArray, dict[str, Any]]:
         obs, info = self.env.reset(seed=seed, options=options)
         return obs, self._embed(info, reset=True)
 
-    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+    def step(self, action: FloatArray) -> tuple[FloatArray, float, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
         return obs, float(reward), terminated, truncated, self._embed(info)
 

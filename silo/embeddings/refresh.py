@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from silo.arrays import FloatArray, ImageArray, IntArray
 from silo.embeddings.position_predictor import (
     PositionPredictor,
     _to_tensor,
@@ -64,8 +65,8 @@ class _Kept:
     inserted: int
     """The replay's insertion number of the episode (0 for the run's first)."""
     slot: int
-    frames: np.ndarray
-    truth: np.ndarray
+    frames: ImageArray
+    truth: FloatArray
 
 
 class PredictorRefresher:
@@ -83,7 +84,7 @@ class PredictorRefresher:
         self.updates = 0
 
     # -- collecting ------------------------------------------------------------------------
-    def add(self, inserted: int, slot: int, frames: np.ndarray, truth: np.ndarray) -> None:
+    def add(self, inserted: int, slot: int, frames: ImageArray, truth: FloatArray) -> None:
         """Keep one training episode: its replay insertion number and slot, frames (T+1, H, W, 3)
         uint8 and true xyz (T+1, 3), one per achieved goal the replay holds for it. The oldest
         episodes go once more than `settings.frames` frames are kept (the newest always stays)."""
@@ -101,14 +102,14 @@ class PredictorRefresher:
             self.num_frames -= len(self._kept.popleft().frames)
         self.new_frames = min(self.new_frames, self.num_frames)
 
-    def _flat(self) -> tuple[np.ndarray, np.ndarray]:
+    def _flat(self) -> tuple[IntArray, IntArray]:
         """(episode index, frame index) of every kept frame, oldest first."""
         lengths = np.array([len(k.frames) for k in self._kept], dtype=np.int64)
         ep = np.repeat(np.arange(len(lengths)), lengths)
         starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
         return ep, np.arange(int(lengths.sum())) - starts[ep]
 
-    def _gather(self, ep: np.ndarray, fr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _gather(self, ep: IntArray, fr: IntArray) -> tuple[ImageArray, FloatArray]:
         """Frames and true xyz at (episode index, frame index) pairs of `_flat`."""
         kept = list(self._kept)
         images = np.stack([kept[e].frames[f] for e, f in zip(ep, fr, strict=True)])
