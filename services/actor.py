@@ -53,8 +53,10 @@ from silo.distributed.control import ControlPlane
 from silo.distributed.replay_redis import RedisReplayWriter, connect
 from silo.distributed.runtime import (
     ControlState,
+    announce_process,
     build_env,
     load_demo_positions,
+    ray_actor_restarted,
     reachable_host,
     read_control,
 )
@@ -130,18 +132,6 @@ def _make_env(task: str, env_factory: EnvFactory) -> Any:
     return build_env(task, env_factory)
 
 
-def _reconstructed() -> bool:
-    """Whether this process is a Ray actor restarted after a failure (False outside Ray)."""
-    try:
-        import ray
-
-        if ray.is_initialized():
-            return bool(ray.get_runtime_context().was_current_actor_reconstructed)
-    except Exception:
-        pass
-    return False
-
-
 class RolloutWorker:
     """One rollout actor (see the module docstring for the contract).
 
@@ -180,7 +170,7 @@ class RolloutWorker:
         self.max_lead = int(max_lead)
         self.max_env_failures = int(max_env_failures)
         self.first_weights_timeout_s = float(first_weights_timeout_s)
-        self.reconstructed = _reconstructed()
+        self.reconstructed = ray_actor_restarted()
         torch.set_num_threads(self.cfg.torch_threads)
 
         self.writer = RedisReplayWriter(
@@ -235,6 +225,7 @@ class RolloutWorker:
                 )
             except redis.RedisError:
                 pass
+        announce_process(self.ctl, f"actor-{self.index}", "actor", self.reconstructed)
         log.info(
             "actor %d up (pid %d, seq from %d, restarted=%s)", self.index, os.getpid(), self.seq, self.reconstructed
         )

@@ -37,7 +37,13 @@ from silo.agent import SiloAgent
 from silo.config import TrainConfig
 from silo.distributed.control import ControlPlane
 from silo.distributed.replay_redis import connect
-from silo.distributed.runtime import build_env, load_demo_positions, reachable_host
+from silo.distributed.runtime import (
+    announce_process,
+    build_env,
+    load_demo_positions,
+    ray_actor_restarted,
+    reachable_host,
+)
 from silo.distributed.weights_client import WeightClient
 from silo.evaluate import evaluate
 from silo.metrics import PrometheusWriter, serve_metrics, stop_metrics
@@ -102,6 +108,7 @@ class Evaluator:
                 self.ctl.register_endpoint("evaluator", f"{host}:{self.metrics_port}")
             except redis.RedisError:
                 pass
+        announce_process(self.ctl, "evaluator", "evaluator", ray_actor_restarted())
 
     def _stopped(self) -> bool:
         if self._stop.is_set():

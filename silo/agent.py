@@ -56,6 +56,13 @@ class SiloAgent:
         self.updates = 0
         self._meta_thread: ThreadPoolExecutor | None = None
         self._meta_worker: MetaWorker | None = None
+        self._closed_worker_restarts = 0
+
+    @property
+    def meta_worker_restarts(self) -> int:
+        """Meta workers started again after one died (`learner_processes = 2`), this agent's life."""
+        live = self._meta_worker.restarts if self._meta_worker is not None else 0
+        return self._closed_worker_restarts + live
 
     @classmethod
     def for_env(cls, cfg: TrainConfig, env: Any) -> SiloAgent:
@@ -161,6 +168,7 @@ class SiloAgent:
         """Stop the meta worker and thread, if any (the agent can still act; a later update starts
         them again)."""
         if self._meta_worker is not None:
+            self._closed_worker_restarts += self._meta_worker.restarts
             self._meta_worker.close()
             self._meta_worker = None
         if self._meta_thread is not None:

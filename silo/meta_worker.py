@@ -25,7 +25,7 @@ JSON header (`cmd`, and `steps`, `epsilon`, `stats` or `error`), another 8-byte 
 safetensors payload of named tensors. No pickle crosses the process boundary. A malformed frame, an
 unknown command or a failed step makes the worker reply `error` and exit non-zero; the learner then
 raises `MetaWorkerError` with the worker's message. The worker exits when its stdin closes (the
-learner closed it, or died).
+learner closed it, or died). A worker that dies without a reply is replaced (`MetaWorker`).
 
     python -m silo.meta_worker '{"obs_dim": 21, "goal_dim": 3, "hidden": 128, "lr": 0.0003,
                                  "gamma_m": 0.99, "tau": 0.005, "torch_threads": 1}'
@@ -34,6 +34,7 @@ learner closed it, or died).
 from __future__ import annotations
 
 import json
+import logging
 import os
 import signal
 import subprocess
@@ -48,6 +49,8 @@ from safetensors.torch import save as st_save
 
 from silo.agents.meta import LearnedMeta
 
+log = logging.getLogger(__name__)
+
 MAX_HEADER_BYTES = 1 << 20
 MAX_PAYLOAD_BYTES = 1 << 31
 """Frames larger than these are refused as malformed (50 meta batches of 256 are ~5 MB)."""
@@ -57,6 +60,10 @@ WORKER_CONFIG_KEYS = ("obs_dim", "goal_dim", "hidden", "lr", "gamma_m", "tau", "
 
 class MetaWorkerError(RuntimeError):
     """The meta worker failed, sent a malformed frame, or exited; the message says which."""
+
+
+class MetaWorkerDied(MetaWorkerError):
+    """The meta worker's pipes closed: it exited or was killed (`MetaWorker` starts another)."""
 
 
 # -- frames ------------------------------------------------------------------------------
@@ -236,13 +243,28 @@ def _stop(proc: subprocess.Popen[bytes]) -> None:
 
 
 class MetaWorker:
-    """A child process that runs `meta`'s gradient steps; `meta` is the learner's own copy."""
+    """A child process that runs `meta`'s gradient steps; `meta` is the learner's own copy.
+
+    A worker that dies (kill -9, the OOM killer: its pipes close) is started again, up to
+    `max_restarts` times in a row without a finished phase: the new one gets the learner's copy
+    (parameters, buffers, and the Adam state of the last `pull`, i.e. of the last checkpoint) and
+    the phase under way is sent again, so the learner never sees the death. `restarts` counts them.
+    A worker that replies `error` (a failed step, a malformed frame) is not restarted: that is
+    raised as `MetaWorkerError`.
+    """
 
     def __init__(
-        self, meta: LearnedMeta, obs_dim: int, goal_dim: int, hidden: int, lr: float, torch_threads: int = 1
+        self,
+        meta: LearnedMeta,
+        obs_dim: int,
+        goal_dim: int,
+        hidden: int,
+        lr: float,
+        torch_threads: int = 1,
+        max_restarts: int = 3,
     ) -> None:
         self.meta = meta
-        cfg = {
+        self.config = {
             "obs_dim": obs_dim,
             "goal_dim": goal_dim,
             "hidden": hidden,
@@ -251,12 +273,33 @@ class MetaWorker:
             "tau": meta.tau,
             "torch_threads": torch_threads,
         }
+        self.max_restarts = max_restarts
+        self.restarts = 0
+        """Workers started again after the one before died."""
+        self._in_a_row = 0
+        self._phase: tuple[dict[str, Any], dict[str, torch.Tensor]] | None = None
+        self._spawn()
+        self.pending = False
+
+    def _spawn(self) -> None:
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "silo.meta_worker", json.dumps(cfg)], stdin=subprocess.PIPE, stdout=subprocess.PIPE
+            [sys.executable, "-m", "silo.meta_worker", json.dumps(self.config)],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
         )
         self._finalizer = weakref.finalize(self, _stop, self.proc)
         self.dirty = True
-        self.pending = False
+
+    def _restart(self, err: MetaWorkerError) -> None:
+        """Replace a dead worker by a new one (the learner's copy is sent before its next phase);
+        re-raise `err` after `max_restarts` deaths in a row."""
+        if self._in_a_row >= self.max_restarts:
+            raise err
+        self._in_a_row += 1
+        self.restarts += 1
+        log.warning("%s; starting a new meta worker (restart %d)", err, self.restarts)
+        self._finalizer()
+        self._spawn()
 
     def mark_dirty(self) -> None:
         """The learner's copy changed: send all of it before the next update."""
@@ -282,23 +325,33 @@ class MetaWorker:
             raise MetaWorkerError(f"meta worker replied {header['cmd']!r}, expected {expect!r}")
         return header, tensors
 
-    def _died(self, what: str) -> MetaWorkerError:
+    def _died(self, what: str) -> MetaWorkerDied:
         try:
             code = self.proc.wait(timeout=10)
         except subprocess.TimeoutExpired:
             code = None
-        return MetaWorkerError(f"meta worker (pid {self.proc.pid}) exited with code {code}: {what}")
+        return MetaWorkerDied(f"meta worker (pid {self.proc.pid}) exited with code {code}: {what}")
+
+    def _send_phase(self) -> None:
+        assert self._phase is not None
+        if self.dirty:
+            self._send({"cmd": "set"}, full_state(self.meta))
+            self.dirty = False
+        self._send(*self._phase)
 
     def start_update(self, batches: list[dict[str, np.ndarray]]) -> None:
         """Send `len(batches)` meta batches (each as `MetaReplay.sample` returns) to be stepped on."""
         if self.pending:
             raise MetaWorkerError("start_update called twice without finish_update")
-        if self.dirty:
-            self._send({"cmd": "set"}, full_state(self.meta))
-            self.dirty = False
         stacked = {f"x.{k}": torch.from_numpy(np.stack([b[k] for b in batches])) for k in batches[0]}
         stacked.update(_buffers(self.meta))
-        self._send({"cmd": "update", "steps": len(batches), "epsilon": self.meta.epsilon}, stacked)
+        self._phase = ({"cmd": "update", "steps": len(batches), "epsilon": self.meta.epsilon}, stacked)
+        while True:
+            try:
+                self._send_phase()
+                break
+            except MetaWorkerDied as err:
+                self._restart(err)
         self.pending = True
 
     def finish_update(self) -> dict[str, float]:
@@ -307,9 +360,25 @@ class MetaWorker:
         if not self.pending:
             raise MetaWorkerError("finish_update called without start_update")
         self.pending = False
-        header, tensors = self._receive("updated")
+        while True:
+            try:
+                header, tensors = self._receive("updated")
+                break
+            except MetaWorkerDied as err:
+                self._restart(err)
+                self._resend()
+        self._phase = None
+        self._in_a_row = 0
         _copy_in(_params(self.meta), tensors, "meta worker reply")
         return {str(k): float(v) for k, v in header["stats"].items()}
+
+    def _resend(self) -> None:
+        while True:
+            try:
+                self._send_phase()
+                return
+            except MetaWorkerDied as err:
+                self._restart(err)
 
     def pull(self) -> None:
         """Copy the worker's Adam state (moments and step) into the learner's copy. (Its parameters
@@ -318,8 +387,12 @@ class MetaWorker:
             raise MetaWorkerError("pull called during an update phase")
         if self.dirty:
             return  # the learner's copy is newer; nothing to fetch
-        self._send({"cmd": "get"})
-        _, tensors = self._receive("state")
+        try:
+            self._send({"cmd": "get"})
+            _, tensors = self._receive("state")
+        except MetaWorkerDied as err:
+            self._restart(err)  # the new worker starts from the learner's copy: nothing to fetch
+            return
         load_optimizer_state(self.meta, tensors)
 
     def close(self) -> None:

@@ -1,9 +1,10 @@
 """Unit tests of the driver's parts on small fakes: the port plan, the shutdown order and its
-independence of failures, the supervisor's learner restarts. (The whole driver runs for real in
-tests/test_distributed.py.)"""
+independence of failures, the supervisor's learner restarts; the Redis watch on a real
+redis-server. (The whole driver runs for real in tests/test_distributed.py and tests/test_chaos.py.)"""
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -13,8 +14,10 @@ import pytest
 from services.driver.fleet import Fleet
 from services.driver.options import DistributedOptions
 from services.driver.ports import actor_metrics_port, plan_ports
+from services.driver.redis_watch import RedisWatch
 from services.driver.shutdown import Started, run_steps, shutdown, shutdown_steps
 from services.driver.supervisor import Supervisor
+from silo.distributed.redis_server import RedisProcess
 
 
 def test_port_plan() -> None:
@@ -114,3 +117,27 @@ def test_supervisor_does_not_restart_a_configuration_error() -> None:
     with pytest.raises(RuntimeError, match="exited with 2"):
         sup.tick()
     assert learner.starts == 0
+
+
+def test_redis_watch_restarts_a_killed_server_on_its_port_with_its_data(redis_proc: RedisProcess) -> None:
+    """kill -9 of the server: the watch starts it again on the same port and folder (the AOF
+    replayed: the key written before is there), counts it, and after `stop` restarts nothing."""
+    client = redis_proc.client(socket_timeout=5)
+    client.set("before", b"kept")
+    counted: list[float] = []
+    watch = RedisWatch(redis_proc, counted.append, every_s=0.05).start()
+    try:
+        first = redis_proc.proc.pid if redis_proc.proc is not None else -1
+        redis_proc.proc.kill()  # type: ignore[union-attr]
+        deadline = time.monotonic() + 30
+        while not counted and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert len(counted) == 1 and watch.restarts == 1 and 0 < watch.worst_down_s < 30
+        assert redis_proc.alive() and redis_proc.proc is not None and redis_proc.proc.pid != first
+        assert client.get("before") == b"kept"  # same port and password: the old client reconnects
+    finally:
+        watch.stop()
+    redis_proc.kill()
+    time.sleep(0.5)
+    assert not redis_proc.alive() and watch.restarts == 1  # a stopped watch restarts nothing
+    client.close()

@@ -7,6 +7,8 @@ from __future__ import annotations
 from types import SimpleNamespace
 from typing import Any
 
+import pytest
+
 from services.learner.checkpointing import CheckpointSchedule
 from services.learner.publishing import PolicyPublisher
 from services.learner.training import Trainer
@@ -81,3 +83,21 @@ def test_checkpoint_schedule() -> None:
     assert not s.due(2999) and s.due(3000) and s.due(3100)
     s.saved(3100)
     assert not s.due(3999) and s.due(4000)
+
+
+def test_checkpoint_schedule_on_a_wall_clock_cadence_too() -> None:
+    """Every 300 s even when env steps come slowly; whichever cadence comes first; 0 s: off."""
+    s = CheckpointSchedule(every=10_000, env_steps=0, every_s=300.0, now=1000.0)
+    assert not s.due(10, now=1299.0) and s.due(10, now=1300.0)
+    s.saved(10, now=1300.0)
+    assert not s.due(9_999, now=1500.0) and s.due(10_000, now=1500.0)  # the env-step cadence still counts
+    s.saved(10_000, now=1500.0)
+    assert not s.due(10_001, now=1799.0) and s.due(10_001, now=1800.0)
+    off = CheckpointSchedule(every=10_000, env_steps=0, every_s=0.0, now=0.0)
+    assert not off.due(9_999, now=1e9)
+
+
+@pytest.mark.parametrize("bad", [-1.0, float("nan"), float("inf")])
+def test_checkpoint_every_s_is_validated(bad: float) -> None:
+    with pytest.raises(ValueError, match="config field 'checkpoint_every_s'"):
+        TrainConfig(checkpoint_every_s=bad)

@@ -88,18 +88,62 @@ def test_checkpoint_and_resume_with_a_worker_match_one_process(tmp_path: Path) -
         resumed.close()
 
 
-def test_a_dead_worker_is_a_clear_error() -> None:
+def test_a_worker_that_keeps_dying_is_a_clear_error() -> None:
     agent = make(2)
     try:
         agent.update(1)
         worker = agent._meta_worker
         assert worker is not None
+        worker.max_restarts = 0  # no replacement: the death itself is the error
         worker.proc.kill()
         worker.proc.wait()
         with pytest.raises(MetaWorkerError, match=r"meta worker \(pid \d+\) exited with code -9"):
             agent.update(1)
     finally:
         agent.close()
+
+
+def test_a_killed_worker_is_replaced_from_the_learners_state_and_counted() -> None:
+    """kill -9 of the worker between phases and inside one: the update goes on with a new worker
+    that starts from the learner's copy; after a `pull` (a checkpoint) that copy is complete, so
+    the numbers stay exactly the one-process ones."""
+    one, two = make(1), make(2)
+    try:
+        for agent in (one, two):
+            torch.manual_seed(0)
+            agent.update(3)
+            agent.optimizer_state()  # a checkpoint: the worker's Adam state into the learner's copy
+        worker = two._meta_worker
+        assert worker is not None
+        first = worker.proc.pid
+        worker.proc.kill()
+        worker.proc.wait()
+        for agent in (one, two):
+            torch.manual_seed(1)
+            agent.update(4)
+        assert worker.proc.pid != first and worker.restarts == 1 and two.meta_worker_restarts == 1
+        assert_same(one, two)
+        # killed while it works on a phase: the phase is sent again to the next worker
+        for agent in (one, two):
+            agent.optimizer_state()
+        second = worker.proc.pid
+        low = two.low.update
+
+        def kill_then_update(batch: dict) -> dict:
+            if worker.proc.pid == second:
+                worker.proc.kill()
+                worker.proc.wait()
+            return low(batch)
+
+        two.low.update = kill_then_update  # type: ignore[method-assign]
+        for agent in (one, two):
+            torch.manual_seed(2)
+            agent.update(2)
+        assert worker.restarts == 2 and two.meta_worker_restarts == 2
+        assert_same(one, two)
+    finally:
+        two.close()
+    assert two.meta_worker_restarts == 2  # counted past the worker's close
 
 
 def test_close_stops_the_worker_and_a_later_update_starts_another() -> None:

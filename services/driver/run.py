@@ -19,6 +19,7 @@ from services.driver.ports import plan_ports
 from services.driver.project import ROOT, ensure_generated_code
 from services.driver.prometheus_sd import write_targets
 from services.driver.ray_cluster import advertise_host, start_ray
+from services.driver.redis_watch import RedisWatch
 from services.driver.run_folder import check_options, prepare_run_folder
 from services.driver.shutdown import Started, shutdown
 from services.driver.summary import run_summary, write_run_json
@@ -91,11 +92,13 @@ def start_replay(run: Started, out: Path, opts: DistributedOptions, net: Network
     else:
         redis_url = opts.redis_url
     client = connect(redis_url, keys.password, socket_timeout_s=10.0, stop=run.stopping)
-    run.ctl = ControlPlane(client, opts.key_prefix)
+    run.ctl = ctl = ControlPlane(client, opts.key_prefix)
     if resume:
         run.ctl.clear_stop()  # the previous driver's "stop" must not stop the new actors
     else:
         run.ctl.reset()
+    if run.redis_proc is not None:
+        run.redis_watch = RedisWatch(run.redis_proc, lambda _down_s: ctl.count_restart("redis")).start()
     return redis_url
 
 
@@ -161,6 +164,9 @@ def finish(
         time.monotonic() - t_start,
         start_env_steps,
     )
+    summary["restarts"] = run.ctl.restarts()
+    if run.redis_watch is not None:
+        summary["redis_worst_down_s"] = round(run.redis_watch.worst_down_s, 3)
     endpoints = write_targets(out, run.ctl, replay_addr, opts.prometheus_sd)
     write_run_json(out, run.learner.target, redis_url, opts.ray_address, ports, endpoints, summary)
     return {**final, "distributed": summary}

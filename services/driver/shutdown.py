@@ -2,9 +2,10 @@
 
 Order (`shutdown_steps`): the stop key (actors return after their episode), the actors, the
 learner (which checkpoints), the replay stats exporter, Ray (if this run started it), the
-driver's Redis client, the local redis-server (if this run started it: SIGTERM, so the AOF is
-flushed). Each step has a bounded wait (actors 10 + 15 s, learner 60 s, Redis 30 s, then
-SIGKILL), and once the shutdown starts no Redis command is retried (`Started.stopping`).
+watch that restarts the local redis-server, the driver's Redis client, then that server (if this
+run started it, whichever incarnation runs now: SIGTERM, so the AOF is flushed). Each step has a
+bounded wait (actors 10 + 15 s, learner 60 s, Redis 30 s, then SIGKILL), and once the shutdown
+starts no Redis command is retried (`Started.stopping`).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from dataclasses import dataclass, field
 
 from services.driver.fleet import Fleet
 from services.driver.learner_process import LearnerProcess
+from services.driver.redis_watch import RedisWatch
 from silo.distributed.control import ControlPlane
 from silo.distributed.redis_server import RedisProcess
 
@@ -30,6 +32,7 @@ class Started:
     """Everything one `run_distributed` call started, filled in as it starts them."""
 
     redis_proc: RedisProcess | None = None
+    redis_watch: RedisWatch | None = None
     ctl: ControlPlane | None = None
     learner: LearnerProcess | None = None
     fleet: Fleet = field(default_factory=Fleet)
@@ -49,7 +52,7 @@ def _stop_ray(run: Started) -> None:
 def shutdown_steps(run: Started, reason: str) -> list[Step]:
     """The steps that stop what `run` started, in order (see the module docstring)."""
     steps: list[Step] = []
-    ctl, learner, redis_proc = run.ctl, run.learner, run.redis_proc
+    ctl, learner, redis_proc, redis_watch = run.ctl, run.learner, run.redis_proc, run.redis_watch
     if ctl is not None:
         steps.append(("stop key", lambda: ctl.request_stop(reason)))
     if run.fleet.handles():
@@ -63,6 +66,8 @@ def shutdown_steps(run: Started, reason: str) -> list[Step]:
         steps.append(("replay metrics", lambda: stop_metrics(port)))
     if run.started_ray:
         steps.append(("ray", lambda: _stop_ray(run)))
+    if redis_watch is not None:
+        steps.append(("redis watch", redis_watch.stop))
     if ctl is not None:
         steps.append(("redis client", lambda: ctl.r.close()))
     if redis_proc is not None:

@@ -82,6 +82,10 @@ class Supervisor:
             raise RuntimeError(f"the learner exited with {rc}:\n{log_tail(self.learner.log_path)}")
         self.restarts += 1
         log.warning("the learner exited with %s; restart %d of %d", rc, self.restarts, self.opts.learner_restarts)
+        try:
+            self.ctl.count_restart("learner")
+        except Exception as exc:  # Redis down: the restart itself matters more than its count
+            log.warning("counting the learner restart failed: %s", exc)
         self.learner.start()
         self.learner.wait_ready(self.opts.startup_timeout_s)
         if self.learner.running():

@@ -23,20 +23,31 @@ log = logging.getLogger(__name__)
 
 
 class CheckpointSchedule:
-    """Every `every` env steps: `due` once the env steps pass the next multiple, `saved` moves it on."""
+    """Every `every` env steps and every `every_s` wall seconds (0: no wall-clock cadence),
+    whichever comes first: `due` once either has passed since the last save, `saved` moves both on.
 
-    def __init__(self, every: int, env_steps: int) -> None:
-        self.every = every
+    The wall-clock cadence bounds what a learner crash costs (the gradient steps since the last
+    checkpoint are redone) when env steps come slowly. `now` is `time.monotonic()` seconds.
+    """
+
+    def __init__(self, every: int, env_steps: int, every_s: float = 0.0, now: float | None = None) -> None:
+        self.every, self.every_s = every, every_s
         self.next = self._after(env_steps)
+        self.saved_at = time.monotonic() if now is None else now
 
     def _after(self, env_steps: int) -> int:
         return (env_steps // self.every + 1) * self.every
 
-    def due(self, env_steps: int) -> bool:
-        return env_steps >= self.next
+    def due(self, env_steps: int, now: float | None = None) -> bool:
+        if env_steps >= self.next:
+            return True
+        if self.every_s <= 0:
+            return False
+        return (time.monotonic() if now is None else now) - self.saved_at >= self.every_s
 
-    def saved(self, env_steps: int) -> None:
+    def saved(self, env_steps: int, now: float | None = None) -> None:
         self.next = self._after(env_steps)
+        self.saved_at = time.monotonic() if now is None else now
 
 
 def load(agent: SiloAgent, path: Path) -> dict[str, Any] | None:

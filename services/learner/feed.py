@@ -72,6 +72,19 @@ class ReplayFeed:
         self._replayed_upto = checkpointing.replay_target(state)
         return checkpointing.rebuild_replay(self.agent, self.mirror, state, stored, lambda: self.rebuilt)
 
+    def catch_up(self, consumed_n: int) -> int:
+        """Count the episodes up to `consumed_n` (the previous learner's mirror position, from the
+        control plane) as new, whatever the limiter allows: a restarted learner's env-step and
+        episode counters are then back where its previous life reported them, never behind, and
+        the limiter owes the gradient steps on them (done next). Returns the episodes counted."""
+        before = self.mirror.synced
+        while self.mirror.last_n < consumed_n:
+            last = self.mirror.last_n
+            self.mirror.sync(max_episodes=consumed_n - last)
+            if self.mirror.last_n == last:
+                break  # nothing more stored (the position came from another replay)
+        return self.mirror.synced - before
+
     def _on_episode(self, rec: EpisodeRecord) -> None:
         if self.mirror.last_n <= self._replayed_upto:  # already counted in the checkpoint
             self.rebuilt += 1

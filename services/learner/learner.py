@@ -95,8 +95,11 @@ class Learner:
         )
         self.metrics_port = -1
         self.redis_errors = 0
+        self._worker_restarts_counted = 0
         self._rate_mark = (time.monotonic(), self.agent.updates, self.agent.episodes, self.agent.env_steps)
-        self.schedule = checkpointing.CheckpointSchedule(cfg.checkpoint_every, self.agent.env_steps)
+        self.schedule = checkpointing.CheckpointSchedule(
+            cfg.checkpoint_every, self.agent.env_steps, cfg.checkpoint_every_s
+        )
         self._set_progress()
         if state is None:
             self.checkpoint()
@@ -146,6 +149,11 @@ class Learner:
         else:
             self.ctl.clear_stop()
             info = self.feed.rebuild(state, stored)
+            reported = self.ctl.progress()
+            steps_before = self.agent.env_steps
+            info["caught_up_episodes"] = self.feed.catch_up(int(reported.get("consumed_n", 0)))
+            info["caught_up_env_steps"] = self.agent.env_steps - steps_before
+            info["reported_env_steps"] = int(reported.get("env_steps", 0))
             checkpointing.record_resume(self.out, info)
             log.info("resumed from %s: %s", self.ckpt, info)
 
@@ -261,9 +269,21 @@ class Learner:
                     self.trainer.insert_held,
                 )
             )
+        values["learner/meta_worker_restarts_total"] = agent.meta_worker_restarts
         tb = reporting.tensorboard_values(values, train, agent.episodes) if self.outputs.tb is not None else None
         self.outputs.values(agent.env_steps, values, tb)
         self._set_progress()
+        self._count_worker_restarts()
+
+    def _count_worker_restarts(self) -> None:
+        """Add the meta worker restarts not counted yet to the control plane's restart counts."""
+        new = self.agent.meta_worker_restarts - self._worker_restarts_counted
+        if new > 0:
+            try:
+                self.ctl.count_restart("meta_worker", new)
+                self._worker_restarts_counted += new
+            except redis.RedisError:
+                self.redis_errors += 1
 
     # -- the loop --------------------------------------------------------------------------
     def _loop(self) -> bool:

@@ -8,7 +8,10 @@ Keys (prefix `p`, the replay's key prefix, so one prefix = one run):
                      `time` (unix seconds of the update), `pid`;
 - `p:ctl:evals`      list: one JSON object per periodic evaluation (appended by the evaluator,
                      read by the learner for metrics.csv / TensorBoard);
-- `p:ctl:endpoints`  hash: role -> "host:port" of each process's Prometheus endpoint.
+- `p:ctl:endpoints`  hash: role -> "host:port" of each process's Prometheus endpoint;
+- `p:ctl:pids`       hash: role ("actor-0", "evaluator") -> pid of the process in that role now;
+- `p:ctl:restarts`   hash: process kind ("redis", "learner", "actor", "evaluator", "meta_worker")
+                     -> how often one was restarted after it died (`silo_restarts_total`).
 
 `consumed_n` drives the actors' back-pressure: an actor pauses while the replay holds more
 than `max_lead` episodes the learner has not consumed yet (see `services.actor`).
@@ -38,6 +41,8 @@ class ControlPlane:
         self.evals_key = f"{key_prefix}:ctl:evals"
         self.endpoints_key = f"{key_prefix}:ctl:endpoints"
         self.stats_key = f"{key_prefix}:stats"
+        self.pids_key = f"{key_prefix}:ctl:pids"
+        self.restarts_key = f"{key_prefix}:ctl:restarts"
 
     # -- stop --------------------------------------------------------------------------------
     def request_stop(self, reason: str = "done") -> None:
@@ -97,10 +102,26 @@ class ControlPlane:
     def endpoints(self) -> dict[str, str]:
         return {_text(k): _text(v) for k, v in self.r.hgetall(self.endpoints_key).items()}
 
+    # -- processes ---------------------------------------------------------------------------
+    def register_pid(self, role: str, pid: int) -> None:
+        self.r.hset(self.pids_key, role, str(pid))
+
+    def pids(self) -> dict[str, int]:
+        return {_text(k): int(v) for k, v in self.r.hgetall(self.pids_key).items()}
+
+    def count_restart(self, kind: str, n: int = 1) -> int:
+        """Count `n` restarts of a process of `kind` after it died; returns the new total."""
+        return int(self.r.hincrby(self.restarts_key, kind, n))
+
+    def restarts(self) -> dict[str, int]:
+        """Process kind -> restarts counted (see the module docstring)."""
+        return {_text(k): int(v) for k, v in self.r.hgetall(self.restarts_key).items()}
+
     def reset(self, endpoints: bool = True) -> None:
         """Delete the control keys (a fresh run on an empty replay); `endpoints=False` keeps the
-        endpoint registry (processes started beside the learner have registered already)."""
+        endpoint and pid registries and the restart counts (processes started beside the learner
+        have registered already)."""
         keys = [self.stop_key, self.learner_key, self.evals_key]
         if endpoints:
-            keys.append(self.endpoints_key)
+            keys += [self.endpoints_key, self.pids_key, self.restarts_key]
         self.r.delete(*keys)

@@ -7,6 +7,8 @@ Metrics (prefix `silo_replay_`), all read from Redis when Prometheus scrapes:
 - gauges `stored_episodes` (stream length), `unconsumed_episodes` (stored episodes the learner
   has not mirrored yet, from `p:ctl:learner consumed_n`), `redis_used_memory_bytes`,
   `redis_aof_enabled`, `redis_aof_last_write_ok`, `redis_connected_clients`;
+- counter `silo_restarts_total{process=...}`: the run's processes restarted after they died
+  (`p:ctl:restarts`: redis, learner, actor, evaluator, meta_worker);
 - `up` (1 if Redis answered this scrape, else 0; the other metrics are then absent).
 
     python -m silo.distributed.replay_metrics --redis-url redis://redis:6379/0 --port 9101
@@ -53,6 +55,7 @@ class ReplayStatsCollector:
         self.r = client
         self.keys = ReplayKeys(key_prefix)
         self.learner_key = f"{key_prefix}:ctl:learner"
+        self.restarts_key = f"{key_prefix}:ctl:restarts"
 
     def collect(self) -> Iterator[Metric]:
         up = GaugeMetricFamily("silo_replay_up", "1 if Redis answered this scrape")
@@ -61,7 +64,8 @@ class ReplayStatsCollector:
             pipe.hgetall(self.keys.stats)
             pipe.xlen(self.keys.stream)
             pipe.hget(self.learner_key, "consumed_n")
-            stats, stored, consumed = pipe.execute()
+            pipe.hgetall(self.restarts_key)
+            stats, stored, consumed, restarts = pipe.execute()
             info: dict[str, Any] = self.r.info()
         except redis.RedisError as exc:
             log.warning("replay stats scrape failed: %s", exc)
@@ -93,6 +97,10 @@ class ReplayStatsCollector:
             g = GaugeMetricFamily(f"silo_replay_{name}", doc)
             g.add_metric([], value)
             yield g
+        r = CounterMetricFamily("silo_restarts", "Run processes restarted after they died", labels=["process"])
+        for kind in ("redis", "learner", "actor", "evaluator", "meta_worker"):
+            r.add_metric([kind], float(restarts.get(kind.encode(), 0) or 0))
+        yield r
 
 
 def replay_registry(url: str, password: str | None = None, key_prefix: str = "silo") -> CollectorRegistry:

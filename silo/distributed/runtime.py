@@ -182,3 +182,31 @@ def episode_outcome(meta: Sequence[Any]) -> tuple[int, int, bool]:
     last = meta[-1]
     success = float(last.reward) > 0.5 and float(np.sum(last.next_mask)) == 0.0
     return len(meta), reached, bool(success)
+
+
+def ray_actor_restarted() -> bool:
+    """Whether this process is a Ray actor restarted after its previous process died (False outside Ray)."""
+    try:
+        import ray
+
+        if ray.is_initialized():
+            return bool(ray.get_runtime_context().was_current_actor_reconstructed)
+    except Exception:
+        pass
+    return False
+
+
+def announce_process(ctl: Any, role: str, kind: str, restarted: bool) -> None:
+    """Register this process's pid under `role` in the control plane (`ControlPlane.register_pid`)
+    and, when it is a restart after a death (`restarted`), count one for `kind` (`count_restart`).
+    Redis errors are ignored: the process works without either."""
+    import os
+
+    import redis
+
+    try:
+        ctl.register_pid(role, os.getpid())
+        if restarted:
+            ctl.count_restart(kind)
+    except redis.RedisError:
+        pass
