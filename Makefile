@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: setup system-deps test lint demo demo-distributed data bench docs clean
+.PHONY: setup system-deps test chaos lint demo demo-distributed data bench docs clean
 
 setup: system-deps $(STAMP)
 	$(BIN)/python scripts/gen_proto.py
@@ -49,6 +49,11 @@ demo-distributed: setup
 
 test: setup
 	$(BIN)/python -m pytest -q
+
+# A distributed run whose redis-server, actors, learner, evaluator and meta worker are each killed
+# (SIGKILL) 3 times at random moments; checks from Redis that nothing acknowledged is lost (tests/chaos.py).
+chaos: setup
+	$(BIN)/python -m tests.chaos --seed $${SEED:-0} --rounds 3
 
 lint: setup
 	$(BIN)/ruff check silo services tests bench

@@ -359,3 +359,25 @@ def test_out_of_memory_refuses_whole_insert(redis_server: str) -> None:
         r.config_set("maxmemory", 0)
     assert stored_seqs(r) == {0: [0]} and len(episode_keys(r)) == 1 and w.server_stats()["episodes"] == 1
     assert w.insert(make_record(0, 1)) == 2
+
+
+def test_restart_counts_are_exported_as_silo_restarts_total(redis_proc: RedisProcess, redis_server: str) -> None:
+    """`p:ctl:restarts` (counted by the driver, the learner and the restarted actors) is the
+    counter `silo_restarts_total{process=...}` of the replay exporter, every kind present."""
+    from prometheus_client import generate_latest
+
+    from silo.distributed.control import ControlPlane
+    from silo.distributed.replay_metrics import replay_registry
+
+    ctl = ControlPlane(connect(redis_server), "silo")
+    ctl.count_restart("redis")
+    ctl.count_restart("redis")
+    assert ctl.count_restart("meta_worker", 3) == 3
+    text = generate_latest(replay_registry(redis_server, redis_proc.password, "silo")).decode()
+    assert 'silo_restarts_total{process="redis"} 2.0' in text
+    assert 'silo_restarts_total{process="meta_worker"} 3.0' in text
+    assert 'silo_restarts_total{process="learner"} 0.0' in text
+    assert ctl.restarts() == {"redis": 2, "meta_worker": 3}
+    ctl.reset()
+    assert ctl.restarts() == {}
+    ctl.r.close()

@@ -25,7 +25,8 @@ loop with the actor and the replay moved out:
 3. `WeightPublisher.publish` of `inference_weights()` + the `control.*` exploration tensors
    (`silo.distributed.runtime`): at start, every `publish_every` gradient steps (default
    `updates_per_episode`) and when random-action exploration ends.
-4. Every `checkpoint_every` env steps, at start and at the end: a checkpoint without the replay
+4. Every `checkpoint_every` env steps or `checkpoint_every_s` wall seconds (whichever comes
+   first), at start and at the end: a checkpoint without the replay, written atomically
    (`silo.distributed.learner_checkpoint`).
 5. Training stops once the mirrored episodes reach `cfg.steps` env steps (and the steps they
    allow are done); the learner then sets `p:ctl:stop`, evaluates on every held-out
@@ -34,8 +35,10 @@ loop with the actor and the replay moved out:
 Restart: when `<out>/checkpoint` exists the learner resumes: weights, optimisers, counters,
 RNGs and limiter counts come from the checkpoint; the replays are rebuilt from Redis with the
 episodes up to the checkpoint's mirror position (their counters and normalisers are already in
-the checkpoint, so only the replays are refilled), and mirroring continues from there. What the
-crash loses: the gradient steps since the checkpoint (redone on the same data); no episode.
+the checkpoint, so only the replays are refilled); then the episodes up to the previous life's
+reported mirror position (`consumed_n` in `p:ctl:learner`) are counted as new, so the env-step
+and episode counters never go below what was reported, and mirroring continues from there. What
+the crash loses: the gradient steps since the checkpoint (redone on the same data); no episode.
 Each resume appends a line to `<out>/resume.jsonl` (replay sizes at checkpoint vs rebuilt).
 
 Outputs in `<out>`: `metrics.csv` (one row per evaluation: the evaluator's, then the final one;
