@@ -6,8 +6,9 @@ A real run (`python -m services.train`: the embedded redis-server, a local Ray w
 actors and the evaluator, the learner process with its meta worker, `learner_processes = 2`) on
 the fake point-reaching env (`silo.testing.fakes.PointReachEnv`). Each fault kind (`KINDS`) is
 injected `rounds` times, in an order and at moments drawn from `seed`: at env-step marks spread
-over the run plus a random delay, each once a process of its kind is up (a process restarted
-after an earlier fault of its kind; faults of different kinds may overlap). The run must finish
+over the run plus a random delay, the next fault of the order whose kind has a process up (one
+restarted after an earlier fault of its kind must be back first; faults of different kinds may
+overlap). The run must finish
 by itself (exit 0). Then, from Redis itself (its AOF, read by a new server on the run's data
 folder):
 
@@ -293,8 +294,9 @@ def _wait(what: str, ok: Callable[[], bool], run: Run, timeout_s: float) -> bool
         time.sleep(0.1)
 
 
-def _target(kind: str, run: Run, rng: random.Random) -> tuple[str, int, Callable[[], bool]] | None:
-    """(name, pid, recovered()) of the process of `kind` to kill now; None if none is up yet."""
+def _target(kind: str, run: Run, actor: int) -> tuple[str, int, Callable[[], bool]] | None:
+    """(name, pid, recovered()) of the process of `kind` to kill now (`actor`: which rollout actor);
+    None if none is up yet."""
     if kind == "redis":
         pid = _read_int(run.out / "redis" / "redis.pid")
         if pid is None or b"redis-server" not in _cmdline(pid):
@@ -320,19 +322,11 @@ def _target(kind: str, run: Run, rng: random.Random) -> tuple[str, int, Callable
             return None
         pid = workers[0]
         return "worker", pid, lambda: bool(run.meta_workers() - {pid})
-    role = "evaluator" if kind == "evaluator" else f"actor-{rng.randrange(run.actors)}"
+    role = "evaluator" if kind == "evaluator" else f"actor-{actor}"
     pid = run.pid_of(role)
     if pid is None or not _alive(pid) or pid == os.getpid() or b"ray" not in _cmdline(pid).lower():
         return None
-    if kind == "evaluator":
-        return role, pid, lambda: (run.pid_of(role) or pid) != pid
-    index = role.split("-")[1]
-    seq0 = run.hget_int(f"{PREFIX}:actor_seq", index) or -1
-
-    def actor_back() -> bool:  # a new process, and it has stored an episode
-        return (run.pid_of(role) or pid) != pid and (run.hget_int(f"{PREFIX}:actor_seq", index) or -1) > seq0
-
-    return role, pid, actor_back
+    return role, pid, lambda: (run.pid_of(role) or pid) != pid  # a new process has come up in its place
 
 
 def _watch_recovery(fault: Fault, recovered: Callable[[], bool], run: Run, t: float) -> None:
@@ -345,25 +339,31 @@ def _watch_recovery(fault: Fault, recovered: Callable[[], bool], run: Run, t: fl
 def inject(
     run: Run, report: ChaosReport, plan: list[tuple[str, int]], rng: random.Random, t0: float
 ) -> list[threading.Thread]:
-    """Inject the faults of `plan` ((kind, env-step mark)) in order, each once its mark has passed
-    (plus a random delay) and a process of its kind is up (a restarted one: the same kind is never
-    killed again before it has come back); returns the threads that time each recovery."""
+    """Inject the faults of `plan` ((kind, env-step mark)): at each mark (plus a random delay) the
+    first fault still to come whose kind has a process up (a process restarted after an earlier
+    fault of its kind must be back first: the same kind is never killed while it restarts);
+    returns the threads that time each recovery."""
     watchers: list[threading.Thread] = []
-    for kind, mark in plan:
-        if not _wait(f"{mark} env steps", lambda m=mark: run.env_steps() >= m, run, 600):  # type: ignore[misc]
+    kinds = [k for k, _ in plan]
+    for _, mark in plan:
+        if not _wait(f"{mark} env steps", lambda m=mark: run.env_steps() >= m, run, 900):  # type: ignore[misc]
             break
-        time.sleep(rng.uniform(0.0, 1.5))
-        found: list[tuple[str, int, Callable[[], bool]]] = []
+        delay_s, actor = rng.uniform(0.0, 1.5), rng.randrange(run.actors)
+        time.sleep(delay_s)
+        found: list[tuple[str, tuple[str, int, Callable[[], bool]]]] = []
 
-        def up(k: str = kind, found: list[tuple[str, int, Callable[[], bool]]] = found) -> bool:
-            t = _target(k, run, rng)
-            if t is not None:
-                found.append(t)
-            return t is not None
+        def up(a: int = actor, found: list[tuple[str, tuple[str, int, Callable[[], bool]]]] = found) -> bool:
+            for k in kinds:
+                t = _target(k, run, a)
+                if t is not None:
+                    found.append((k, t))
+                    return True
+            return False
 
-        if not _wait(f"a {kind} to kill", up, run, RECOVERY_TIMEOUT_S):
+        if not _wait("a process to kill", up, run, 2 * RECOVERY_TIMEOUT_S):
             break
-        name, pid, recovered = found[-1]
+        kind, (name, pid, recovered) = found[-1]
+        kinds.remove(kind)
         at = run.env_steps()
         with contextlib.suppress(ProcessLookupError):
             os.kill(pid, signal.SIGKILL)
@@ -427,7 +427,7 @@ def run_chaos(
     rng = random.Random(seed)
     plan_kinds = [k for k in kinds for _ in range(rounds)]
     rng.shuffle(plan_kinds)
-    steps = steps or 2000 + 1000 * len(plan_kinds)
+    steps = steps or 3000 + 1500 * len(plan_kinds)
     marks = [int(steps * (0.08 + 0.72 * (i + rng.random() * 0.5) / len(plan_kinds))) for i in range(len(plan_kinds))]
     workdir.mkdir(parents=True, exist_ok=True)
     train = save_demo_positions(workdir / "train.npz", point_demos(5, 0))

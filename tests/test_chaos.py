@@ -33,18 +33,18 @@ def _passes(tmp_path: Path, kinds: tuple[str, ...], **kw: object) -> None:
 @pytest.mark.timeout(900)
 def test_chaos_each_fault_once(tmp_path: Path) -> None:
     """redis-server, an actor, the learner, the evaluator and the meta worker, each killed once."""
-    _passes(tmp_path, KINDS, steps=4000)
+    _passes(tmp_path, KINDS, steps=4000, timeout_s=780)
 
 
 @pytest.mark.timeout(600)
 def test_a_killed_redis_server_is_restarted_and_the_run_finishes(tmp_path: Path) -> None:
     """kill -9 of the embedded redis-server: restarted on its port and data (counted), writers and
     learner reconnect, the run exits 0 with nothing acknowledged lost, no server outlives it."""
-    _passes(tmp_path, ("redis",), steps=1500)
+    _passes(tmp_path, ("redis",), steps=1500, timeout_s=480)
 
 
 @pytest.mark.timeout(600)
 def test_a_learner_restart_never_moves_the_env_step_counter_back(tmp_path: Path) -> None:
     """kill -9 of the learner long after its only checkpoint (the wall-clock cadence off): the
     restarted learner's env-step counter never goes below what it had reported."""
-    _passes(tmp_path, ("learner",), steps=1500, cfg_changes={"checkpoint_every_s": 0.0})
+    _passes(tmp_path, ("learner",), steps=1500, cfg_changes={"checkpoint_every_s": 0.0}, timeout_s=480)
