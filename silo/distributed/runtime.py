@@ -200,10 +200,13 @@ def announce_process(ctl: Any, role: str, kind: str, restarted: bool) -> None:
     """Register this process's pid under `role` in the control plane (`ControlPlane.register_pid`)
     and, when it is a restart after a death (`restarted`), count one for `kind` (`count_restart`).
     Redis errors are ignored: the process works without either."""
+    import logging
     import os
 
     import redis
 
+    if restarted:
+        logging.getLogger(__name__).warning("%s restarted after its process died (now pid %d)", role, os.getpid())
     try:
         ctl.register_pid(role, os.getpid())
         if restarted:
