@@ -64,8 +64,10 @@ from silo.distributed.control import ControlPlane
 from silo.distributed.replay_redis import RedisReplayWriter, connect
 from silo.distributed.runtime import (
     ControlState,
+    announce_process,
     build_env,
     load_demo_positions,
+    ray_actor_restarted,
     reachable_host,
     read_control,
 )
@@ -157,18 +159,6 @@ def release_build_memory() -> None:
         pass
 
 
-def _reconstructed() -> bool:
-    """Whether this process is a Ray actor restarted after a failure (False outside Ray)."""
-    try:
-        import ray
-
-        if ray.is_initialized():
-            return bool(ray.get_runtime_context().was_current_actor_reconstructed)
-    except Exception:
-        pass
-    return False
-
-
 class RolloutWorker:
     """One rollout actor (see the module docstring for the contract).
 
@@ -208,7 +198,7 @@ class RolloutWorker:
         self.max_lead = int(max_lead)
         self.max_env_failures = int(max_env_failures)
         self.first_weights_timeout_s = float(first_weights_timeout_s)
-        self.reconstructed = _reconstructed()
+        self.reconstructed = ray_actor_restarted()
         self.lean = bool(lean)
         torch.set_num_threads(self.cfg.torch_threads)
 
@@ -268,6 +258,7 @@ class RolloutWorker:
                 pass
         if self.lean:
             release_build_memory()
+        announce_process(self.ctl, f"actor-{self.index}", "actor", self.reconstructed)
         log.info(
             "actor %d up (pid %d, seq from %d, restarted=%s)", self.index, os.getpid(), self.seq, self.reconstructed
         )
