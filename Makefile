@@ -6,17 +6,19 @@ STAMP   := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: setup system-deps test lint demo demo-distributed data bench docs clean
+.PHONY: setup system-deps compose-deps test compose-test lint demo demo-distributed data bench docs clean
 
 setup: system-deps $(STAMP)
 	$(BIN)/python scripts/gen_proto.py
 
 # System packages the tests and services need (Debian); installed only when missing:
-# redis-server (replay service tests) and docker-compose (validates docker-compose.yml; no engine).
+# redis-server (replay service tests), docker-compose (validates docker-compose.yml) and docker.io
+# (the engine `make compose-test` runs the stack on).
 system-deps:
 	@missing=""; \
 	command -v redis-server >/dev/null 2>&1 || missing="$$missing redis-server"; \
 	command -v docker-compose >/dev/null 2>&1 || missing="$$missing docker-compose"; \
+	command -v dockerd >/dev/null 2>&1 || missing="$$missing docker.io"; \
 	if [ -n "$$missing" ]; then \
 	  echo "installing$$missing (apt-get)"; \
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing >/dev/null; fi
@@ -49,6 +51,16 @@ demo-distributed: setup
 
 test: setup
 	$(BIN)/python -m pytest -q
+
+# debootstrap: the compose test builds its stand-in base, redis and prometheus images with it.
+compose-deps: system-deps
+	@command -v debootstrap >/dev/null 2>&1 || { echo "installing debootstrap (apt-get)"; \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq debootstrap >/dev/null; }
+
+# docker-compose.yml end to end on a real Docker engine, offline (tests/compose/compose_e2e.py;
+# needs root). Not part of `make test`.
+compose-test: setup compose-deps
+	$(BIN)/python tests/compose/compose_e2e.py
 
 lint: setup
 	$(BIN)/ruff check silo services tests bench

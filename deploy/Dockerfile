@@ -3,39 +3,79 @@
 #   docker build -f deploy/Dockerfile -t silo:latest .
 #
 # One image for every SILO container of docker-compose.yml (ray-head, learner, actors) and for
-# KubeRay (deploy/kuberay/rayjob.yaml). CPU-only torch; MuJoCo renders nothing (MUJOCO_GL=egl is
-# only set so that an accidental render does not need an X server).
-FROM python:3.11-slim-bookworm
+# KubeRay (deploy/kuberay/rayjob.yaml). The package is installed into /opt/venv (on PATH), so
+# `python -m services.train`, `silo` and Ray jobs run it from any directory. CPU-only torch; MuJoCo
+# renders nothing (MUJOCO_GL=egl is only set so that an accidental render needs no X server).
+#
+# Two stages: `build` has the compiler and headers (evdev, a robosuite dependency, has no wheel on
+# PyPI and is compiled against the kernel's input headers) and grpcio-tools (generates the gRPC
+# code); the runtime stage copies only the finished /opt/venv onto a fresh base.
+#
+# Build arguments (air-gapped or mirrored builds need no edit of this file):
+#   BASE_IMAGE       python:3.11-slim-bookworm, or any Debian bookworm image with python3 (3.11),
+#                    its venv module, its C headers and `python` on PATH
+#   TORCH_SPEC       what `pip install` gets for torch: torch==2.13.0, or a wheel copied into
+#                    deploy/wheels/ (the build sees it as /wheels/<file>.whl)
+#   TORCH_INDEX_URL  index for TORCH_SPEC and its dependencies (the public CPU-only index)
+#   PIP_INDEX_URL    index for everything else (PyPI)
+# and deploy/certs/*.crt: extra CA certificates the build stage trusts (a TLS-intercepting proxy's);
+# they stay out of the runtime image.
+ARG BASE_IMAGE=python:3.11-slim-bookworm
 
+FROM ${BASE_IMAGE} AS build
+ARG TORCH_SPEC=torch==2.13.0
+ARG TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu
+ARG PIP_INDEX_URL=https://pypi.org/simple
+ENV PIP_NO_CACHE_DIR=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    PIP_CERT=/etc/ssl/certs/ca-certificates.crt \
+    PATH=/opt/venv/bin:$PATH
+
+COPY deploy/certs/ /certs/
+RUN apt-get update \
+    && apt-get install -y --no-install-recommends gcc libc6-dev linux-libc-dev ca-certificates \
+    && rm -rf /var/lib/apt/lists/* \
+    && if ls /certs/*.crt >/dev/null 2>&1; then cp /certs/*.crt /usr/local/share/ca-certificates/ && update-ca-certificates; fi
+RUN python -m venv /opt/venv && python -m venv /opt/tools
+
+# Dependencies first (cached while only the source changes): torch, then the project's pinned
+# requirements from pyproject.toml (installed with an empty package, then the package removed).
+COPY deploy/wheels/ /wheels/
+RUN pip install --index-url "$TORCH_INDEX_URL" "$TORCH_SPEC"
+WORKDIR /src
+COPY pyproject.toml README.md ./
+RUN mkdir -p silo services && touch silo/__init__.py services/__init__.py \
+    && pip install --index-url "$PIP_INDEX_URL" . \
+    && pip uninstall -y silo
+RUN /opt/tools/bin/pip install --index-url "$PIP_INDEX_URL" grpcio-tools==1.86.0
+
+COPY proto ./proto
+COPY scripts/gen_proto.py ./scripts/
+COPY silo ./silo
+COPY services ./services
+RUN /opt/tools/bin/python scripts/gen_proto.py --force \
+    && pip install --no-deps . \
+    && cd / && python -c "import silo._proto.silo.v1.weights_pb2, services.train, services.learner"
+
+FROM ${BASE_IMAGE} AS runtime
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     MUJOCO_GL=egl \
-    RAY_USAGE_STATS_ENABLED=0
+    RAY_USAGE_STATS_ENABLED=0 \
+    PATH=/opt/venv/bin:$PATH
 
 # libegl1 / libgl1 / libglib2.0-0: what mujoco and robosuite load at import time; tini: PID 1 that
-# forwards SIGTERM (docker stop) so the learner can checkpoint and Redis can flush its AOF.
+# forwards SIGTERM (docker stop) so the learner can checkpoint.
 RUN apt-get update \
     && apt-get install -y --no-install-recommends libegl1 libgl1 libglib2.0-0 tini \
     && rm -rf /var/lib/apt/lists/*
+COPY --from=build /opt/venv /opt/venv
 
-WORKDIR /app
-# Dependencies first (cached while only the source changes): the CPU wheel of torch, then the
-# project's pinned requirements from pyproject.toml (installed with an empty package).
-RUN pip install torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu
-COPY pyproject.toml README.md ./
-RUN mkdir -p silo services && touch silo/__init__.py services/__init__.py \
-    && pip install ".[dev]" \
-    && pip uninstall -y silo
-
-COPY proto ./proto
-COPY scripts ./scripts
-COPY silo ./silo
-COPY services ./services
-RUN python scripts/gen_proto.py && pip install --no-deps . && python -c "import silo._proto.silo.v1.weights_pb2"
-
+# /app/data: the demonstrations (mounted read-only); /runs: run folders (a volume).
 RUN useradd --create-home --uid 1000 silo && mkdir -p /runs /app/data && chown silo:silo /runs /app/data
+WORKDIR /app
 USER silo
 VOLUME ["/runs"]
 
