@@ -16,7 +16,12 @@ import pytest
 import yaml
 
 ROOT = Path(__file__).resolve().parent.parent
-SECRETS = {"SILO_REDIS_PASSWORD": "test-redis-pw", "SILO_GRPC_TOKEN": "test-token", "GRAFANA_ADMIN_PASSWORD": "test-gf"}
+SECRETS = {
+    "SILO_REDIS_PASSWORD": "test-redis-pw",
+    "SILO_GRPC_TOKEN": "test-token",
+    "RAY_AUTH_TOKEN": "test-ray-token",
+    "GRAFANA_ADMIN_PASSWORD": "test-gf",
+}
 
 
 def _compose() -> str:
@@ -56,6 +61,44 @@ def test_compose_requires_the_secrets() -> None:
     done = _config({k: v for k, v in SECRETS.items() if k != "SILO_REDIS_PASSWORD"})
     assert done.returncode != 0
     assert "SILO_REDIS_PASSWORD" in done.stderr
+
+
+def test_compose_requires_the_ray_token_and_gives_it_to_every_ray_container(config: dict[str, Any]) -> None:
+    done = _config({k: v for k, v in SECRETS.items() if k != "RAY_AUTH_TOKEN"})
+    assert done.returncode != 0
+    assert "RAY_AUTH_TOKEN" in done.stderr
+    for name in ("ray-head", "actors", "learner"):
+        assert config["services"][name]["environment"]["RAY_AUTH_TOKEN"] == SECRETS["RAY_AUTH_TOKEN"], name
+
+
+def test_images_and_build_are_overridable_from_the_environment() -> None:
+    env = {
+        **SECRETS,
+        "SILO_BASE_IMAGE": "mirror/python:3.11",
+        "SILO_TORCH_SPEC": "/wheels/torch.whl",
+        "SILO_REDIS_IMAGE": "mirror/redis:7",
+        "SILO_PROMETHEUS_IMAGE": "mirror/prometheus:2",
+        "SILO_GRAFANA_IMAGE": "mirror/grafana:11",
+    }
+    done = _config(env)
+    assert done.returncode == 0, done.stderr
+    services = yaml.safe_load(done.stdout)["services"]
+    assert services["learner"]["build"]["args"]["BASE_IMAGE"] == "mirror/python:3.11"
+    assert services["learner"]["build"]["args"]["TORCH_SPEC"] == "/wheels/torch.whl"
+    assert services["redis"]["image"] == "mirror/redis:7"
+    assert services["prometheus"]["image"] == "mirror/prometheus:2"
+    assert services["grafana"]["image"] == "mirror/grafana:11"
+    defaults = yaml.safe_load(_config(SECRETS).stdout)["services"]
+    assert defaults["redis"]["image"] == "redis:7.2"
+    assert defaults["prometheus"]["image"].startswith("prom/prometheus:")
+    assert defaults["learner"]["build"]["args"]["BASE_IMAGE"] == "python:3.11-slim-bookworm"
+
+
+def test_dockerignore_keeps_the_build_context_to_the_sources() -> None:
+    lines = [ln.strip() for ln in (ROOT / ".dockerignore").read_text().splitlines()]
+    assert lines[lines.index("*")] == "*"  # everything out, then the sources back in
+    for kept in ("!pyproject.toml", "!proto/", "!silo/", "!services/"):
+        assert kept in lines
 
 
 def test_redis_service_uses_the_repo_config_with_aof_and_password(config: dict[str, Any]) -> None:
