@@ -9,7 +9,8 @@
 #
 # Two stages: `build` has the compiler and headers (evdev, a robosuite dependency, has no wheel on
 # PyPI and is compiled against the kernel's input headers) and grpcio-tools (generates the gRPC
-# code); the runtime stage copies only the finished /opt/venv onto a fresh base.
+# code); the runtime stage copies only the finished /opt/venv and the package's wheel onto a fresh
+# base.
 #
 # Build arguments (air-gapped or mirrored builds need no edit of this file):
 #   BASE_IMAGE       python:3.11-slim-bookworm, or any Debian bookworm image with python3 (3.11),
@@ -54,8 +55,7 @@ COPY scripts/gen_proto.py ./scripts/
 COPY silo ./silo
 COPY services ./services
 RUN /opt/tools/bin/python scripts/gen_proto.py --force \
-    && pip install --no-deps . \
-    && cd / && python -c "import silo._proto.silo.v1.weights_pb2, services.train, services.learner"
+    && pip wheel --no-deps --index-url "$PIP_INDEX_URL" --wheel-dir /dist .
 
 FROM ${BASE_IMAGE} AS runtime
 ENV PYTHONDONTWRITEBYTECODE=1 \
@@ -71,7 +71,11 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
 RUN apt-get update \
     && apt-get install -y --no-install-recommends libegl1 libgl1 libglib2.0-0 tini \
     && rm -rf /var/lib/apt/lists/*
+# the dependencies (one layer, cached while pyproject.toml is unchanged), then the package itself
 COPY --from=build /opt/venv /opt/venv
+COPY --from=build /dist /tmp/dist
+RUN pip install --no-deps /tmp/dist/*.whl && rm -rf /tmp/dist \
+    && cd / && python -c "import silo._proto.silo.v1.weights_pb2, services.train, services.learner"
 
 # /app/data: the demonstrations (mounted read-only); /runs: run folders (a volume).
 RUN useradd --create-home --uid 1000 silo && mkdir -p /runs /app/data && chown silo:silo /runs /app/data

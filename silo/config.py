@@ -81,6 +81,9 @@ class TrainConfig:
     """Held-out demonstrations per periodic evaluation (the final one uses them all)."""
     checkpoint_every: int = 10_000
     """Environment steps between checkpoints."""
+    checkpoint_every_s: float = 300.0
+    """Wall-clock seconds between checkpoints of the distributed learner, whichever of this and
+    `checkpoint_every` comes first (bounds what a learner crash costs); 0 = steps only."""
     torch_threads: int = 1
     """torch.set_num_threads for this process."""
     learner_threads: int = 1
@@ -135,6 +138,7 @@ class TrainConfig:
             (self.eval_every > 0, "eval_every must be > 0"),
             (self.eval_num > 0, "eval_num must be > 0"),
             (self.checkpoint_every > 0, "checkpoint_every must be > 0"),
+            (self.checkpoint_every_s >= 0.0, "checkpoint_every_s must be >= 0"),
             (self.torch_threads > 0, "torch_threads must be > 0"),
             (self.learner_threads in (1, 2), "learner_threads must be 1 or 2"),
             (self.learner_processes in (1, 2), "learner_processes must be 1 or 2"),

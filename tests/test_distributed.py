@@ -675,17 +675,6 @@ def ray_head(tmp_path: Path, env: dict[str, str], out: Path) -> Iterator[str]:
 
 
 RAY_BIN = str(Path(PY).parent / "ray")
-JOB_EXCLUDES = [
-    ".venv",
-    ".git",
-    ".mypy_cache",
-    ".ruff_cache",
-    ".pytest_cache",
-    "runs",
-    "runs-v2",
-    "data",
-    "bench/results",
-]
 
 
 def job_env() -> dict[str, str]:
@@ -698,17 +687,12 @@ def job_env() -> dict[str, str]:
 def submit(
     address: str, env: dict[str, str], train_args: list[str], wait: bool = True
 ) -> subprocess.CompletedProcess[str]:
-    """`ray job submit [--no-wait] -- python -m services.train TRAIN_ARGS` (retried while the head's
-    job agent is still coming up)."""
-    cmd = [RAY_BIN, "job", "submit", "--address", address, "--working-dir", str(ROOT)]
-    cmd += [] if wait else ["--no-wait"]
-    cmd += ["--runtime-env-json", json.dumps({"excludes": JOB_EXCLUDES}), "--", "python", "-m", "services.train"]
-    cmd += train_args
-    for _ in range(10):  # the head's job agent comes up a little after the dashboard
-        done = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
-        if done.returncode == 0 or "No available agent" not in done.stdout + done.stderr:
-            break
-        time.sleep(3)
+    """The documented command: `python -m services.submit --address URL [--no-wait] -- TRAIN_ARGS`
+    (it uploads only the silo and services packages, generated gRPC code included)."""
+    cmd = [PY, "-m", "services.submit", "--address", address, *([] if wait else ["--no-wait"]), "--", *train_args]
+    done = subprocess.run(
+        cmd, cwd=ROOT, env={**env, "PYTHONPATH": str(ROOT)}, capture_output=True, text=True, timeout=300
+    )
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     return done
 

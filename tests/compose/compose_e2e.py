@@ -624,6 +624,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--keep", action="store_true", help="leave the stack up after a failure (default: down -v)")
     p.add_argument("--torch-wheel", default=os.environ.get("SILO_TORCH_WHEEL"), help="CPU torch wheel to build with")
+    p.add_argument("--train-args", default=TRAIN_ARGS, help=f"SILO_TRAIN_ARGS of the run (default: {TRAIN_ARGS})")
     args = p.parse_args(argv)
     compose = shutil.which("docker-compose")
     if compose is None or shutil.which("docker") is None:
@@ -658,7 +659,7 @@ def main(argv: list[str] | None = None) -> int:
                 "SILO_ACTORS": str(ACTORS),
                 "SILO_ACTOR_NODE_CPUS": "1",
                 "SILO_STEPS": str(STEPS_UNREACHED),
-                "SILO_TRAIN_ARGS": TRAIN_ARGS,
+                "SILO_TRAIN_ARGS": args.train_args,
                 "SILO_RAY_DASHBOARD_PORT": str(free_port()),
                 "SILO_PROMETHEUS_PORT": str(free_port()),
                 "SILO_GRAFANA_PORT": str(free_port()),
