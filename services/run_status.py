@@ -1,0 +1,74 @@
+"""What the driver says about a run: whether its folder holds a finished run, and a progress line.
+
+`finished_run(out, steps)` lets a restarted driver (`--auto-resume`: a `docker-compose up` on a
+run that already ended) return at once instead of repeating the final evaluation and appending a
+second `final` row to metrics.csv. `ProgressLine` prints one line every `every_s` seconds to
+stdout when there is no progress bar (containers, `ray job` logs), so `docker-compose logs -f
+learner` shows the training.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+from silo.checkpoint import read_state
+
+
+def finished_run(out: Path, steps: int) -> dict[str, Any] | None:
+    """`final_eval.json` of the run in `out` when it has finished at a budget of `steps` or less.
+
+    Finished means: the checkpoint's env steps reach `steps` and metrics.csv's last `final` row
+    was written at exactly those env steps (so a run whose budget was raised and then reached, but
+    which died before its new final evaluation, is not taken for finished). None otherwise.
+    """
+    final_json, csv_path = out / "final_eval.json", out / "metrics.csv"
+    if not (final_json.is_file() and csv_path.is_file() and (out / "checkpoint" / "state.json").is_file()):
+        return None
+    env_steps = int(read_state(out / "checkpoint").get("env_steps", 0))
+    if env_steps < steps:
+        return None
+    with csv_path.open(newline="") as f:
+        finals = [r for r in csv.DictReader(f) if r.get("source") == "final"]
+    if not finals or int(float(finals[-1].get("env_steps") or -1)) != env_steps:
+        return None
+    final: dict[str, Any] = json.loads(final_json.read_text())
+    return final
+
+
+class ProgressLine:
+    """Prints `progress: env steps N/M (p%), episodes E, gradient steps U (r/s), weights vV, eval ...`
+    at most every `every_s` seconds, from the learner's progress hash and the evaluations."""
+
+    def __init__(self, total_steps: int, every_s: float = 30.0) -> None:
+        self.total = total_steps
+        self.every_s = every_s
+        self._last_t: float | None = None
+        self._last_updates = 0.0
+
+    def maybe_print(self, progress: dict[str, float], last_eval: dict[str, Any] | None) -> bool:
+        """Print a line if `every_s` has passed since the last one; True if it printed."""
+        now = time.monotonic()
+        if self._last_t is not None and now - self._last_t < self.every_s:
+            return False
+        steps, updates = progress.get("env_steps", 0.0), progress.get("updates", 0.0)
+        rate = ""
+        if self._last_t is not None and now > self._last_t:
+            rate = f" ({(updates - self._last_updates) / (now - self._last_t):.1f}/s)"
+        evaluation = ""
+        if last_eval:
+            evaluation = (
+                f", last eval at {int(last_eval.get('env_steps', 0))} env steps: "
+                f"success {float(last_eval.get('success_rate', 0.0)):.2f}"
+            )
+        pct = 100.0 * steps / max(self.total, 1)
+        print(
+            f"progress: env steps {int(steps)}/{self.total} ({pct:.1f}%), episodes {int(progress.get('episodes', 0))}, "
+            f"gradient steps {int(updates)}{rate}, weights v{int(progress.get('version', 0))}{evaluation}",
+            flush=True,
+        )
+        self._last_t, self._last_updates = now, updates
+        return True
