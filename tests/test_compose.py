@@ -147,3 +147,14 @@ def test_kuberay_manifest_parses() -> None:
     job = yaml.safe_load((ROOT / "deploy" / "kuberay" / "rayjob.yaml").read_text())
     assert job["kind"] == "RayJob"
     assert "services.train" in job["spec"]["entrypoint"] and "--ray-address auto" in job["spec"]["entrypoint"]
+
+
+def test_kuberay_pods_all_get_the_secrets_with_the_ray_token() -> None:
+    text = (ROOT / "deploy" / "kuberay" / "rayjob.yaml").read_text()
+    assert "RAY_AUTH_TOKEN" in text  # created in the secret every pod reads
+    spec = yaml.safe_load(text)["spec"]
+    pods = [spec["rayClusterSpec"]["headGroupSpec"]["template"], spec["submitterPodTemplate"]]
+    pods += [g["template"] for g in spec["rayClusterSpec"]["workerGroupSpecs"]]
+    for pod in pods:
+        for container in pod["spec"]["containers"]:
+            assert {"secretRef": {"name": "silo-secrets"}} in container["envFrom"], container["name"]

@@ -3,13 +3,17 @@
 #
 #   kubectl create secret generic silo-secrets \
 #     --from-literal=SILO_REDIS_PASSWORD=$(openssl rand -hex 16) \
-#     --from-literal=SILO_GRPC_TOKEN=$(openssl rand -hex 16)
+#     --from-literal=SILO_GRPC_TOKEN=$(openssl rand -hex 16) \
+#     --from-literal=RAY_AUTH_TOKEN=$(openssl rand -hex 32)
 #   # a Redis >= 7 reachable as silo-redis:6379 started with deploy/redis.conf and
 #   #   --requirepass $SILO_REDIS_PASSWORD (e.g. a StatefulSet with a PVC for /data)
 #   # a ReadWriteOnce PVC `silo-runs` (run folders) and a PVC / volume `silo-data` holding
 #   #   <task>-train.h5 and <task>-test.h5 (made by `silo demos generate`)
 #   kubectl apply -f deploy/kuberay/rayjob.yaml
 #
+# Ray >= 2.61 requires a cluster token: every pod (head, workers, the job submitter) reads
+# RAY_AUTH_TOKEN from the secret; `kubectl get secret silo-secrets -o jsonpath='{.data.RAY_AUTH_TOKEN}'
+# | base64 -d` gives it to a `ray job submit` / `ray job logs` outside the cluster.
 # The job's driver (services.train) runs on the head pod, with the learner as its child process;
 # the RolloutWorker / Evaluator actors run on the worker pods and reach the learner's weight
 # service at the head pod's IP (--host $(POD_IP), port 50051) with the bearer token. Prometheus:
@@ -23,6 +27,15 @@ spec:
   shutdownAfterJobFinishes: true
   ttlSecondsAfterFinished: 600
   backoffLimit: 2 # a new attempt resumes the run (--auto-resume)
+  submitterPodTemplate: # the pod that runs `ray job submit`: it needs the token too
+    spec:
+      restartPolicy: Never
+      containers:
+        - name: ray-job-submitter
+          image: silo:latest
+          envFrom:
+            - secretRef:
+                name: silo-secrets
   entrypoint: >-
     python -m services.train --ray-address auto
     --redis-url redis://silo-redis:6379/0 --host $POD_IP --metrics-host 0.0.0.0
