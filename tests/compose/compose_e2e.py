@@ -292,7 +292,7 @@ def check_image(note: list[str]) -> None:
     probe = (
         "for t in gcc cc g++ make ld; do command -v $t && exit 1; done; "
         "python -c 'import importlib.util as u, sys; "
-        'sys.exit(any(u.find_spec(m) for m in ("pytest", "ruff", "mypy", "grpc_tools")))\' || exit 2; '
+        'sys.exit(any(u.find_spec(m) for m in ("ruff", "mypy", "grpc_tools")))\' || exit 2; '
         "python -c 'import silo._proto.silo.v1.weights_pb2, services.train, ray' || exit 3"
     )
     out = subprocess.run(
@@ -302,7 +302,7 @@ def check_image(note: list[str]) -> None:
         out.returncode == 0,
         f"runtime image check failed (1 compiler, 2 dev tool, 3 import): rc {out.returncode} {out.stdout}{out.stderr}",
     )
-    note.append("no compiler, no dev tools")
+    note.append("no compiler, no ruff/mypy/grpcio-tools (pytest only as robosuite's requirement)")
 
 
 def check_training(stack: Stack, note: list[str]) -> None:
@@ -465,11 +465,12 @@ def check_learner_crash(stack: Stack, note: list[str]) -> None:
     restarts = int(stack.inspect(cid, "{{.RestartCount}}"))
     pid = int(stack.inspect(cid, "{{.State.Pid}}"))  # tini
     children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
-    check(len(children) == 1, f"expected one child of the learner container's init, found {children}")
+    drivers = [c for c in children if b"services.train" in Path(f"/proc/{c}/cmdline").read_bytes()]
+    check(len(drivers) == 1, f"expected one services.train child of the learner container's init: {children}")
     before = stack.stored()
     steps = _learner_env_steps(stack)
     n_resumes = len(_resumes(stack))
-    os.kill(int(children[0]), signal.SIGKILL)  # the driver, as the kernel's OOM killer would
+    os.kill(int(drivers[0]), signal.SIGKILL)  # the driver, as the kernel's OOM killer would
     wait_for(
         "Docker to restart the crashed learner container",
         lambda: int(stack.inspect(cid, "{{.RestartCount}}")) > restarts,
@@ -486,7 +487,8 @@ def check_stop_up(stack: Stack, note: list[str]) -> None:
     steps = _learner_env_steps(stack)
     n_resumes = len(_resumes(stack))
     stack.compose("stop")
-    check(not stack.compose("ps", "-q", "--filter", "status=running").split(), "containers still running after stop")
+    running = run(["docker", "ps", "-q", "--filter", f"label=com.docker.compose.project={PROJECT}"]).split()
+    check(not running, f"containers still running after stop: {running}")
     stack.up()
     note.append(_wait_resumed(stack, n_resumes, steps, "stop + up"))
     note.append(_episodes_kept(stack, before, "stop + up"))
@@ -657,7 +659,6 @@ def main(argv: list[str] | None = None) -> int:
                 "SILO_BUILD_NETWORK": "host",
                 "SILO_DATA": str(data),
                 "SILO_ACTORS": str(ACTORS),
-                "SILO_ACTOR_NODE_CPUS": "1",
                 "SILO_STEPS": str(STEPS_UNREACHED),
                 "SILO_TRAIN_ARGS": args.train_args,
                 "SILO_RAY_DASHBOARD_PORT": str(free_port()),
