@@ -76,6 +76,13 @@ COPY --from=build /opt/venv /opt/venv
 COPY --from=build /dist /tmp/dist
 RUN pip install --no-deps /tmp/dist/*.whl && rm -rf /tmp/dist \
     && cd / && python -c "import silo._proto.silo.v1.weights_pb2, services.train, services.learner"
+# robosuite JIT-compiles its controller maths with numba on first use (minutes on a busy host,
+# again in every new actor process when the cache cannot be written): compile it here, into a
+# cache every user may read and extend.
+ENV NUMBA_CACHE_DIR=/opt/numba-cache
+RUN mkdir -p "$NUMBA_CACHE_DIR" && cd / \
+    && python -c "from silo.envs import make_task; e = make_task('obstacle-push'); e.reset(seed=0); [e.step(e.action_space.sample()) for _ in range(3)]" \
+    && chmod -R a+rwX "$NUMBA_CACHE_DIR"
 
 # /app/data: the demonstrations (mounted read-only); /runs: run folders (a volume).
 RUN useradd --create-home --uid 1000 silo && mkdir -p /runs /app/data && chown silo:silo /runs /app/data
