@@ -43,7 +43,7 @@ def build_working_dir(dest: Path) -> int:
     """
     import importlib
 
-    from services.train import ensure_generated_code
+    from services.driver.project import ensure_generated_code
 
     ensure_generated_code()
     total = 0

@@ -81,3 +81,20 @@ def test_checkpoint_schedule() -> None:
     assert not s.due(2999) and s.due(3000) and s.due(3100)
     s.saved(3100)
     assert not s.due(3999) and s.due(4000)
+
+
+def test_checkpoint_schedule_wall_clock_cadence() -> None:
+    now = [100.0]
+    s = CheckpointSchedule(every=10**9, env_steps=0, every_s=300.0, clock=lambda: now[0])
+    assert not s.due(50)
+    now[0] = 399.9
+    assert not s.due(60)
+    now[0] = 400.0
+    assert s.due(60)  # 300 s since the start, far from the step multiple
+    s.saved(60)
+    assert not s.due(70)
+    now[0] = 700.0
+    assert s.due(70)
+    off = CheckpointSchedule(every=1000, env_steps=0, every_s=0.0, clock=lambda: now[0])
+    now[0] = 10**6
+    assert not off.due(999) and off.due(1000)  # 0: steps only

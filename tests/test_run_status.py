@@ -1,4 +1,4 @@
-"""services.run_status (finished-run detection, the progress line) and services.submit's working dir."""
+"""services.driver.run_status (finished-run detection, the progress line) and services.submit's working dir."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from services.run_status import ProgressLine, finished_run
+from services.driver.run_status import ProgressLine, finished_run
 from services.submit import build_working_dir
 from services.submit import main as submit_main
 
@@ -49,18 +49,21 @@ def test_finished_run_without_a_run_folder(tmp_path: Path) -> None:
     assert finished_run(tmp_path / "nothing", 10) is None
 
 
-def test_progress_line_prints_at_most_every_interval(capsys: pytest.CaptureFixture[str]) -> None:
+def test_progress_line_is_due_first_then_every_interval(capsys: pytest.CaptureFixture[str]) -> None:
     line = ProgressLine(total_steps=2000, every_s=3600.0)
-    assert line.maybe_print({"env_steps": 500, "episodes": 10, "updates": 40, "version": 3}, None)
-    assert not line.maybe_print({"env_steps": 600, "episodes": 12, "updates": 48, "version": 3}, None)
-    out = capsys.readouterr().out
-    assert out.count("progress:") == 1
-    assert "env steps 500/2000 (25.0%)" in out and "gradient steps 40" in out and "weights v3" in out
+    assert line.due()
+    text = line.print({"env_steps": 500, "episodes": 10, "updates": 40, "version": 3}, None)
+    assert not line.due()
+    assert capsys.readouterr().out == text + "\n"
+    assert "env steps 500/2000 (25.0%)" in text and "gradient steps 40" in text and "weights v3" in text
+    assert ProgressLine(total_steps=10, every_s=0.0).due()
 
 
-def test_progress_line_shows_the_last_evaluation(capsys: pytest.CaptureFixture[str]) -> None:
-    ProgressLine(total_steps=100, every_s=0.0).maybe_print({"env_steps": 100}, {"env_steps": 80, "success_rate": 0.25})
-    assert "last eval at 80 env steps: success 0.25" in capsys.readouterr().out
+def test_progress_line_shows_the_rate_and_the_last_evaluation() -> None:
+    line = ProgressLine(total_steps=100, every_s=0.0)
+    line.print({"env_steps": 50, "updates": 10}, None)
+    text = line.print({"env_steps": 100, "updates": 20}, {"env_steps": 80, "success_rate": 0.25})
+    assert "/s)" in text and "last eval at 80 env steps: success 0.25" in text
 
 
 def test_job_working_dir_holds_only_the_code_and_the_generated_grpc_modules(tmp_path: Path) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import threading
@@ -67,4 +68,5 @@ def actor_cpus(opts: DistributedOptions) -> float:
 
     total = float(ray.cluster_resources().get("CPU", 1.0))
     wanted = opts.actors + int(opts.evaluator)
-    return round(min(1.0, total / max(wanted, 1)), 3)
+    # rounded down: 3 actors on 2 CPUs get 0.666 each (0.667 would ask for 2.001 and leave one pending)
+    return math.floor(min(1.0, total / max(wanted, 1)) * 1000) / 1000

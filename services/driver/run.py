@@ -20,6 +20,7 @@ from services.driver.project import ROOT, ensure_generated_code
 from services.driver.prometheus_sd import write_targets
 from services.driver.ray_cluster import advertise_host, start_ray
 from services.driver.run_folder import check_options, prepare_run_folder
+from services.driver.run_status import finished_run
 from services.driver.shutdown import Started, shutdown
 from services.driver.summary import run_summary, write_run_json
 from services.driver.supervisor import Supervisor
@@ -176,12 +177,18 @@ def run_distributed(
     config is used, with `cfg`'s `RESUME_FIELDS`); without it `out` must not hold a run. Raises
     FileExistsError / FileNotFoundError for the run folder, RuntimeError when the learner fails
     more than `learner_restarts` times, KeyboardInterrupt on Ctrl-C (after the shutdown).
+    A resumed run that has already finished at `cfg.steps` or more returns its final_eval.json
+    at once (with "distributed": {"finished_already": True}); nothing is started.
     """
     ensure_generated_code()
     opts = opts or DistributedOptions()
     check_options(cfg, opts.actors)
     out = Path(out).resolve()
     cfg, start_env_steps = prepare_run_folder(cfg, out, resume)
+    if resume and (done := finished_run(out, cfg.steps)) is not None:
+        # a restarted container / resubmitted job on a run that ended: no second final evaluation
+        log.info("%s finished at %d env steps (final_eval.json); nothing to do", out, start_env_steps)
+        return {**done, "distributed": {"finished_already": True}}
     run = Started()
     t_start = time.monotonic()
     ports = plan_ports(opts)

@@ -4,7 +4,8 @@ Each `tick` (every 0.5 s) checks one thing after another: the learner process (r
 `learner_restarts` times when it crashed; exit 2, a configuration error, is not retried), the
 actors' `run()` calls (one that returned before the stop is resubmitted, up to
 10 * (actors + 1) times in all), the Prometheus targets (every 10 s: endpoints move when
-processes restart) and the progress bar.
+processes restart) and the progress: a bar, or without one (`--no-progress`: containers, job
+logs) a line on stdout every 30 s (`run_status.ProgressLine`).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from services.driver.fleet import Call, Fleet
 from services.driver.learner_process import LearnerProcess, log_tail
 from services.driver.options import DistributedOptions
 from services.driver.prometheus_sd import write_targets
+from services.driver.run_status import ProgressLine
 from silo.distributed.control import ControlPlane
 
 log = logging.getLogger(__name__)
@@ -48,6 +50,7 @@ class Supervisor:
         self.returned: dict[Call, Any] = {}
         self._targets_at = time.monotonic() - (TARGETS_EVERY_S - 2.0)
         self._bar: Any = None
+        self._line = None if opts.progress else ProgressLine(steps)
 
     def watch(self) -> None:
         """Tick until the learner exits 0 (it has written final_eval.json). RuntimeError when it
@@ -116,6 +119,10 @@ class Supervisor:
             with contextlib.suppress(Exception):
                 steps = int(self.ctl.progress().get("env_steps", 0))
                 self._bar.update(max(0, min(steps, self.steps) - self._bar.n))
+        elif self._line is not None and self._line.due():
+            with contextlib.suppress(Exception):  # Redis restarting: the next line will do
+                evals = self.ctl.evals()
+                self._line.print(self.ctl.progress(), evals[-1] if evals else None)
 
     def drain(self, timeout_s: float = 120.0) -> None:
         """After the stop: wait for each `run()` to return after its current episode, with the

@@ -23,20 +23,30 @@ log = logging.getLogger(__name__)
 
 
 class CheckpointSchedule:
-    """Every `every` env steps: `due` once the env steps pass the next multiple, `saved` moves it on."""
+    """Every `every` env steps or every `every_s` seconds of wall clock, whichever comes first:
+    `due` once the env steps pass the next multiple or `every_s` has passed since the last save
+    (0: steps only), `saved` moves both on. The wall-clock cadence bounds what a learner crash
+    costs (the gradient steps since the last checkpoint) on a run whose env steps come slowly.
+    `clock`: monotonic seconds (tests pass a fake)."""
 
-    def __init__(self, every: int, env_steps: int) -> None:
+    def __init__(
+        self, every: int, env_steps: int, every_s: float = 0.0, clock: Callable[[], float] = time.monotonic
+    ) -> None:
         self.every = every
+        self.every_s = every_s
+        self.clock = clock
         self.next = self._after(env_steps)
+        self.saved_at = clock()
 
     def _after(self, env_steps: int) -> int:
         return (env_steps // self.every + 1) * self.every
 
     def due(self, env_steps: int) -> bool:
-        return env_steps >= self.next
+        return env_steps >= self.next or (self.every_s > 0 and self.clock() - self.saved_at >= self.every_s)
 
     def saved(self, env_steps: int) -> None:
         self.next = self._after(env_steps)
+        self.saved_at = self.clock()
 
 
 def load(agent: SiloAgent, path: Path) -> dict[str, Any] | None:

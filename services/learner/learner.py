@@ -96,7 +96,9 @@ class Learner:
         self.metrics_port = -1
         self.redis_errors = 0
         self._rate_mark = (time.monotonic(), self.agent.updates, self.agent.episodes, self.agent.env_steps)
-        self.schedule = checkpointing.CheckpointSchedule(cfg.checkpoint_every, self.agent.env_steps)
+        self.schedule = checkpointing.CheckpointSchedule(
+            cfg.checkpoint_every, self.agent.env_steps, every_s=cfg.checkpoint_every_s
+        )
         self._set_progress()
         if state is None:
             self.checkpoint()

@@ -40,8 +40,8 @@ def finished_run(out: Path, steps: int) -> dict[str, Any] | None:
 
 
 class ProgressLine:
-    """Prints `progress: env steps N/M (p%), episodes E, gradient steps U (r/s), weights vV, eval ...`
-    at most every `every_s` seconds, from the learner's progress hash and the evaluations."""
+    """`progress: env steps N/M (p%), episodes E, gradient steps U (r/s), weights vV, last eval ...`,
+    from the learner's progress hash and the last evaluation, at most every `every_s` seconds."""
 
     def __init__(self, total_steps: int, every_s: float = 30.0) -> None:
         self.total = total_steps
@@ -49,11 +49,13 @@ class ProgressLine:
         self._last_t: float | None = None
         self._last_updates = 0.0
 
-    def maybe_print(self, progress: dict[str, float], last_eval: dict[str, Any] | None) -> bool:
-        """Print a line if `every_s` has passed since the last one; True if it printed."""
+    def due(self) -> bool:
+        """True when the first line, or `every_s` since the last one, is due."""
+        return self._last_t is None or time.monotonic() - self._last_t >= self.every_s
+
+    def print(self, progress: dict[str, float], last_eval: dict[str, Any] | None) -> str:
+        """Print the line (stdout, flushed) and return it."""
         now = time.monotonic()
-        if self._last_t is not None and now - self._last_t < self.every_s:
-            return False
         steps, updates = progress.get("env_steps", 0.0), progress.get("updates", 0.0)
         rate = ""
         if self._last_t is not None and now > self._last_t:
@@ -65,10 +67,10 @@ class ProgressLine:
                 f"success {float(last_eval.get('success_rate', 0.0)):.2f}"
             )
         pct = 100.0 * steps / max(self.total, 1)
-        print(
+        line = (
             f"progress: env steps {int(steps)}/{self.total} ({pct:.1f}%), episodes {int(progress.get('episodes', 0))}, "
-            f"gradient steps {int(updates)}{rate}, weights v{int(progress.get('version', 0))}{evaluation}",
-            flush=True,
+            f"gradient steps {int(updates)}{rate}, weights v{int(progress.get('version', 0))}{evaluation}"
         )
+        print(line, flush=True)
         self._last_t, self._last_updates = now, updates
-        return True
+        return line
