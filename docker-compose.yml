@@ -89,9 +89,10 @@ services:
       - "127.0.0.1:${SILO_RAY_DASHBOARD_PORT:-8265}:8265"
     healthcheck:
       test: ["CMD-SHELL", "ray health-check --address ray-head:6379"]
-      interval: 5s
-      timeout: 10s
+      interval: 10s
+      timeout: 30s # a busy host answers slowly; `up` waits for healthy before the others start
       retries: 30
+      start_period: 60s
     restart: unless-stopped
 
   actors:

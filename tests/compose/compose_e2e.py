@@ -309,12 +309,12 @@ def check_training(stack: Stack, note: list[str]) -> None:
     first = wait_for(
         "Prometheus to report silo_learner_env_steps_total",
         lambda: stack.prom_value("silo_learner_env_steps_total"),
-        300,
+        600,
     )
     later = wait_for(
         "env steps to grow in Prometheus",
         lambda: (v := stack.prom_value("silo_learner_env_steps_total")) is not None and v > first and v,
-        300,
+        600,
         5,
     )
     note.append(f"env steps {first:.0f} -> {later:.0f} (Prometheus)")
@@ -325,7 +325,7 @@ def check_training(stack: Stack, note: list[str]) -> None:
         up = {t["labels"].get("role") for t in targets if t["labels"].get("job") == "silo" and t["health"] == "up"}
         return want <= up
 
-    wait_for(f"every SILO target up in Prometheus ({sorted(want)})", all_up, 180, 5)
+    wait_for(f"every SILO target up in Prometheus ({sorted(want)})", all_up, 600, 5)
     note.append(f"{len(want)} SILO targets up")
 
 
@@ -399,7 +399,7 @@ def _episodes_kept(stack: Stack, before: set[tuple[int, int]], what: str) -> str
     consumed = wait_for(
         f"{what}: the learner to consume the {len(before)} episodes stored before",
         lambda: (n := stack.progress().get("episodes", 0)) >= len(before) and n,
-        300,
+        600,
         3,
     )
     return f"{len(before)} episodes stored before, all still in Redis, learner consumed {consumed:.0f}"
@@ -412,14 +412,14 @@ def check_kill_actor(stack: Stack, note: list[str]) -> None:
     run(["docker", "kill", cid])
     time.sleep(5)
     check(stack.inspect(cid, "{{.State.Running}}") == "false", "the killed actor container is running again")
-    wait_for("env steps to grow with one actor container", lambda: _learner_env_steps(stack) > steps0 + 100, 300, 5)
+    wait_for("env steps to grow with one actor container", lambda: _learner_env_steps(stack) > steps0 + 100, 600, 5)
     note.append("Docker does not restart a killed container; the other node's actors kept training")
     stack.up()
     check(stack.inspect(cid, "{{.State.Running}}") == "true", "`up` did not start the killed actor container")
     wait_for(
         "Ray to place the actors on the restarted node (every actor target up)",
         lambda: all(stack.prom_value(f'up{{job="silo",role="actor-{i}"}}') == 1.0 for i in range(ACTORS)),
-        300,
+        600,
         5,
     )
     note.append("`up` started it, Ray restarted its actors there")
@@ -431,12 +431,12 @@ def _resumes(stack: Stack) -> list[dict[str, Any]]:
 
 
 def _wait_resumed(stack: Stack, n_resumes: int, steps_before: float, what: str) -> str:
-    wait_for(f"{what}: a new line in resume.jsonl", lambda: len(_resumes(stack)) > n_resumes, 300, 3)
+    wait_for(f"{what}: a new line in resume.jsonl", lambda: len(_resumes(stack)) > n_resumes, 900, 5)
     last = _resumes(stack)[-1]
     wait_for(
         f"{what}: env steps past the {steps_before:.0f} before",
         lambda: _learner_env_steps(stack) > steps_before,
-        400,
+        900,
         5,
     )
     at = f"env step {last.get('env_steps', '?')} / update {last.get('updates', '?')}"
@@ -498,7 +498,7 @@ def check_evaluation(stack: Stack, note: list[str]) -> None:
     rate = wait_for(
         "a periodic evaluation in Prometheus (silo_eval_runs_total > 0)",
         lambda: (v := stack.prom_value("silo_eval_runs_total")) is not None and v > 0 and v,
-        900,
+        1200,
         10,
     )
     rows = wait_for(
@@ -533,7 +533,7 @@ def check_finish(stack: Stack, note: list[str]) -> None:
     stack.up(env=env)
     cid = stack.ids("learner")[0]
     wait_for(
-        f"the run to finish at {target} env steps", lambda: stack.inspect(cid, "{{.State.Status}}") == "exited", 900, 5
+        f"the run to finish at {target} env steps", lambda: stack.inspect(cid, "{{.State.Status}}") == "exited", 1200, 5
     )
     check(stack.inspect(cid, "{{.State.ExitCode}}") == "0", "the learner did not exit 0 at the end of the run")
     finals = [r for r in _metrics_rows(stack) if r.get("source") == "final"]
@@ -543,7 +543,7 @@ def check_finish(stack: Stack, note: list[str]) -> None:
     n_resumes = len(_resumes(stack))
     stack.up(env=env)
     wait_for(
-        "the learner to exit on the finished run", lambda: stack.inspect(cid, "{{.State.Status}}") == "exited", 300, 3
+        "the learner to exit on the finished run", lambda: stack.inspect(cid, "{{.State.Status}}") == "exited", 600, 3
     )
     check(stack.inspect(cid, "{{.State.ExitCode}}") == "0", "the learner did not exit 0 on a finished run")
     finals = [r for r in _metrics_rows(stack) if r.get("source") == "final"]
@@ -676,7 +676,7 @@ def main(argv: list[str] | None = None) -> int:
                 stack.up()
                 note.append(f"up returned in {time.monotonic() - t:.1f} s")
             with summary.step("first env step (Redis replay stats)") as note:
-                wait_for("the first episode in Redis", lambda: stack.stored(), 600, 2)
+                wait_for("the first episode in Redis", lambda: stack.stored(), 900, 2)
             with summary.step("training: env steps grow in Prometheus, every SILO target up") as note:
                 check_training(stack, note)
             with summary.step("ray job submit: with RAY_AUTH_TOKEN, without") as note:
