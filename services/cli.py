@@ -2,8 +2,9 @@
 
 `silo train --distributed ...` trains on Redis + Ray rollout actors (`services.driver`) with the
 cluster flags (`--actors`, `--metrics-port`, `--grpc-port`, `--redis-url`, `--ray-address`);
-`python -m services.train` takes those and the other deployment flags. Every other command is
-`silo.cli`'s.
+`python -m services.train` takes those and the other deployment flags. `silo job submit
+--address URL -- FLAGS` submits such a run to a Ray cluster as a job (`services.submit`). Every
+other command is `silo.cli`'s.
 """
 
 from __future__ import annotations
@@ -40,6 +41,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """The `silo` command; returns its exit code (see `silo.cli.main`)."""
+    args = sys.argv[1:] if argv is None else argv
+    if args[:2] == ["job", "submit"]:  # its flags end in `-- FLAGS...`: a command line of its own
+        from services.submit import main as submit_main
+
+        return submit_main(args[2:], prog="silo job submit")
     return library_cli.main(argv, build_parser())
 
 

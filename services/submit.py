@@ -1,17 +1,18 @@
 """Submit a distributed training run to a Ray cluster as a Ray job, shipping only the code.
 
     export RAY_AUTH_TOKEN=...                 # the cluster's token (`ray get-auth-token` on the head)
-    python -m services.submit --address http://HEAD:8265 -- \\
+    silo job submit --address http://HEAD:8265 -- \\
         --ray-address auto --actors 6 --task obstacle-push --steps 200000 \\
         --train-demos /shared/data/obstacle-push-train.h5 --eval-demos /shared/data/obstacle-push-test.h5 \\
         --out /shared/runs/push-j --auto-resume
 
-Everything after `--` is passed to `python -m services.train` in the job. The job's working dir
-is built here, in a temporary folder, from the `silo` and `services` packages this process
-imports, generated gRPC code included (it is git-ignored, so a `--working-dir .` upload would
-lack it): nothing else of the checkout (`.venv`, `results/`, `data/`, `runs/`) is uploaded, so
-the upload stays far below Ray's 100 MB limit, and the workers on every node import the same
-code. Demonstrations and the run folder are not uploaded: give paths every node sees.
+(`python -m services.submit` is the same command.) Everything after `--` is passed to
+`python -m services.train` in the job. The job's working dir is built here, in a temporary
+folder, from the `silo` and `services` packages this process imports, generated gRPC code
+included (it is git-ignored, so a `--working-dir .` upload would lack it): nothing else of the
+checkout (`.venv`, `results/`, `data/`, `runs/`) is uploaded, so the upload stays far below
+Ray's 100 MB limit, and the workers on every node import the same code. Demonstrations and the
+run folder are not uploaded: give paths every node sees.
 
 Waits for the job and streams its logs (exit 0 when it succeeded, 1 otherwise) unless `--no-wait`.
 The token reaches the job API the way it reaches `ray job submit`: `RAY_AUTH_TOKEN`,
@@ -103,11 +104,11 @@ def wait(address: str, job_id: str) -> str:
     return str(status.value)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(prog: str = "python -m services.submit") -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
-        prog="python -m services.submit",
+        prog=prog,
         description=__doc__.split("\n\n")[0],
-        usage="python -m services.submit --address URL [--no-wait] -- SERVICES_TRAIN_FLAGS...",
+        usage=f"{prog} --address URL [--no-wait] -- SERVICES_TRAIN_FLAGS...",
     )
     p.add_argument("--address", required=True, help="the cluster's job API, e.g. http://127.0.0.1:8265")
     p.add_argument("--no-wait", action="store_true", help="print the job id and return at once")
@@ -115,8 +116,9 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def main(argv: list[str] | None = None, prog: str = "python -m services.submit") -> int:
+    """`silo job submit` / `python -m services.submit`; the exit code (2: no --out)."""
+    args = build_parser(prog).parse_args(argv)
     train_args = list(args.train_args)
     if train_args[:1] == ["--"]:
         train_args = train_args[1:]

@@ -3,8 +3,7 @@
     python -m services.train --task obstacle-push --steps 200000 --actors 4 --out runs/push-d
     python -m services.train --out runs/push-d --resume                  # after a crash / Ctrl-C
     silo train --distributed --actors 4 --out runs/push-d ...             # the same
-    ray job submit --address http://HEAD:8265 --working-dir . -- \\
-        python -m services.train --ray-address auto --out /shared/runs/x ...
+    silo job submit --address http://HEAD:8265 -- --ray-address auto --out /shared/runs/x ...
 
 Takes every `silo train` config flag. What it runs:
 

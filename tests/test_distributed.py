@@ -687,9 +687,10 @@ def job_env() -> dict[str, str]:
 def submit(
     address: str, env: dict[str, str], train_args: list[str], wait: bool = True
 ) -> subprocess.CompletedProcess[str]:
-    """The documented command: `python -m services.submit --address URL [--no-wait] -- TRAIN_ARGS`
-    (it uploads only the silo and services packages, generated gRPC code included)."""
-    cmd = [PY, "-m", "services.submit", "--address", address, *([] if wait else ["--no-wait"]), "--", *train_args]
+    """The documented command: `silo job submit --address URL [--no-wait] -- TRAIN_ARGS` (it
+    uploads only the silo and services packages, generated gRPC code included)."""
+    silo = str(Path(PY).parent / "silo")
+    cmd = [silo, "job", "submit", "--address", address, *([] if wait else ["--no-wait"]), "--", *train_args]
     done = subprocess.run(
         cmd, cwd=ROOT, env={**env, "PYTHONPATH": str(ROOT)}, capture_output=True, text=True, timeout=300
     )

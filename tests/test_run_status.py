@@ -78,3 +78,13 @@ def test_job_working_dir_holds_only_the_code_and_the_generated_grpc_modules(tmp_
 def test_submit_needs_a_run_folder(capsys: pytest.CaptureFixture[str]) -> None:
     assert submit_main(["--address", "http://127.0.0.1:1", "--", "--task", "obstacle-push"]) == 2
     assert "--out" in capsys.readouterr().err
+
+
+def test_silo_job_submit_is_the_submit_command(capsys: pytest.CaptureFixture[str]) -> None:
+    from services.cli import main as silo_main
+
+    assert silo_main(["job", "submit", "--address", "http://127.0.0.1:1", "--", "--steps", "10"]) == 2
+    assert "--out" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        silo_main(["job", "submit", "--help"])
+    assert "silo job submit --address URL" in capsys.readouterr().out
