@@ -19,6 +19,7 @@ A local Ray (the embedded default) stays on loopback and keeps its files private
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import signal
 import stat
@@ -90,7 +91,8 @@ def actor_cpus(opts: DistributedOptions) -> float:
 
     total = float(ray.cluster_resources().get("CPU", 1.0))
     wanted = opts.actors + int(opts.evaluator)
-    return round(min(1.0, total / max(wanted, 1)), 3)
+    # rounded down: 3 actors on 2 CPUs get 0.666 each (0.667 would ask for 2.001 and leave one pending)
+    return math.floor(min(1.0, total / max(wanted, 1)) * 1000) / 1000
 
 
 NOT_A_CLUSTER_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
