@@ -59,6 +59,7 @@ import redis
 import torch
 
 from silo.agent import SiloAgent
+from silo.arrays import FloatArray
 from silo.config import TrainConfig
 from silo.distributed.control import ControlPlane
 from silo.distributed.replay_redis import RedisReplayWriter, connect
@@ -98,7 +99,7 @@ class TimedEnv:
         finally:
             self.seconds += time.perf_counter() - t
 
-    def step(self, action: np.ndarray) -> Any:
+    def step(self, action: FloatArray) -> Any:
         t = time.perf_counter()
         try:
             return self.env.step(action)
@@ -121,16 +122,16 @@ class TimedPolicy:
         self.observe = observe
         self.seconds = 0.0
 
-    def act(self, obs: np.ndarray, goal: np.ndarray, deterministic: bool) -> np.ndarray:
+    def act(self, obs: FloatArray, goal: FloatArray, deterministic: bool) -> FloatArray:
         t = time.perf_counter()
-        out = self.policy.act(obs, goal, deterministic)
+        out: FloatArray = self.policy.act(obs, goal, deterministic)
         dt = time.perf_counter() - t
         self.seconds += dt
         if self.observe is not None:
             self.observe(dt)
         return out
 
-    def select(self, obs: np.ndarray, cands: np.ndarray, mask: np.ndarray, greedy: bool, rng: Any) -> int:
+    def select(self, obs: FloatArray, cands: FloatArray, mask: FloatArray, greedy: bool, rng: Any) -> int:
         t = time.perf_counter()
         out = self.policy.select(obs, cands, mask, greedy, rng)
         self.seconds += time.perf_counter() - t

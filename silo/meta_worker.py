@@ -48,6 +48,7 @@ from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
 from silo.agents.meta import LearnedMeta
+from silo.arrays import AnyArray
 
 log = logging.getLogger(__name__)
 
@@ -339,7 +340,7 @@ class MetaWorker:
             self.dirty = False
         self._send(*self._phase)
 
-    def start_update(self, batches: list[dict[str, np.ndarray]]) -> None:
+    def start_update(self, batches: list[dict[str, AnyArray]]) -> None:
         """Send `len(batches)` meta batches (each as `MetaReplay.sample` returns) to be stepped on."""
         if self.pending:
             raise MetaWorkerError("start_update called twice without finish_update")

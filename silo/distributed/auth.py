@@ -67,7 +67,7 @@ def _deny_handler(handler: grpc.RpcMethodHandler | None, message: str) -> grpc.R
     return grpc.unary_unary_rpc_method_handler(deny)
 
 
-class TokenAuthInterceptor(grpc.ServerInterceptor):
+class TokenAuthInterceptor(grpc.ServerInterceptor):  # type: ignore[misc]  # grpc ships no types
     """Require `authorization: Bearer <token>` on every method not under `open_prefixes`.
 
     The comparison is constant-time (`hmac.compare_digest`). Denied calls end with
@@ -96,10 +96,10 @@ class TokenAuthInterceptor(grpc.ServerInterceptor):
         continuation: Callable[[grpc.HandlerCallDetails], grpc.RpcMethodHandler | None],
         handler_call_details: grpc.HandlerCallDetails,
     ) -> grpc.RpcMethodHandler | None:
-        method: str = handler_call_details.method  # type: ignore[attr-defined]
+        method: str = handler_call_details.method
         if method.startswith(self._open):
             return continuation(handler_call_details)
-        problem = self.check(handler_call_details.invocation_metadata)  # type: ignore[attr-defined]
+        problem = self.check(handler_call_details.invocation_metadata)
         if problem is None:
             return continuation(handler_call_details)
         return _deny_handler(continuation(handler_call_details), problem)

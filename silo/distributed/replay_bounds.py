@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from silo.arrays import FloatArray
 from silo.tasks import WORKSPACE_HIGH_M, WORKSPACE_LOW_M, task_spec
 from silo.wire import EpisodeRecord
 
@@ -48,7 +49,7 @@ def bounds_for(task: str | None = None) -> EpisodeBounds:
     return EpisodeBounds(spec.workspace_low_m, spec.workspace_high_m)
 
 
-def _outside(name: str, arr: np.ndarray, low: float | np.ndarray, high: float | np.ndarray) -> str | None:
+def _outside(name: str, arr: FloatArray, low: float | FloatArray, high: float | FloatArray) -> str | None:
     bad = (arr < low) | (arr > high)
     if not np.any(bad):
         return None
@@ -56,7 +57,7 @@ def _outside(name: str, arr: np.ndarray, low: float | np.ndarray, high: float | 
     return f"{name} out of bounds ({np.count_nonzero(bad)} value(s), e.g. {float(worst):.6g})"
 
 
-def _positions(name: str, arr: np.ndarray, b: EpisodeBounds) -> str | None:
+def _positions(name: str, arr: FloatArray, b: EpisodeBounds) -> str | None:
     """Each xyz triple of `arr` (..., 3k) inside the workspace box; other sizes: |x| <= value_abs_max."""
     if arr.size == 0:
         return None

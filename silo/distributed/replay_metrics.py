@@ -107,7 +107,7 @@ def replay_registry(url: str, password: str | None = None, key_prefix: str = "si
     """A registry holding only a `ReplayStatsCollector` on a short-timeout, no-retry client."""
     registry = CollectorRegistry(auto_describe=False)
     client = connect(url, password, socket_timeout_s=2.0, retries=0)
-    registry.register(ReplayStatsCollector(client, key_prefix))  # type: ignore[arg-type]
+    registry.register(ReplayStatsCollector(client, key_prefix))
     return registry
 
 

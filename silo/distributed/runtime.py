@@ -29,6 +29,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from silo.arrays import FloatArray
+
 CONTROL_PREFIX = "control."
 """Key prefix of the control tensors inside a published weights dict."""
 
@@ -85,7 +87,7 @@ def build_env(task: str, env_factory: str | None = None) -> Any:
 _DEMO_KEY = re.compile(r"^demo_(\d+)$")
 
 
-def load_demo_positions(path: str | Path, task: str | None = None) -> list[np.ndarray]:
+def load_demo_positions(path: str | Path, task: str | None = None) -> list[FloatArray]:
     """Demonstration sub-goal arrays ((T_i, 3) float32 object xyz in metres, or the task's own
     embedding (`silo.subgoals.demo_subgoals`) when `task` is given) from a demo file.
 
@@ -125,13 +127,13 @@ def load_demo_positions(path: str | Path, task: str | None = None) -> list[np.nd
     return demos
 
 
-def save_demo_positions(path: str | Path, demos: Sequence[np.ndarray]) -> Path:
+def save_demo_positions(path: str | Path, demos: Sequence[FloatArray]) -> Path:
     """Write position arrays as an `.npz` readable by `load_demo_positions` (tests, benchmarks)."""
     p = Path(path)
     if p.suffix != ".npz":
         raise ValueError(f"{p}: demo position files must end in .npz")
     p.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(p, **{f"demo_{i}": np.asarray(d, dtype=np.float32) for i, d in enumerate(demos)})  # type: ignore[arg-type]
+    np.savez(p, **{f"demo_{i}": np.asarray(d, dtype=np.float32) for i, d in enumerate(demos)})
     return p
 
 
