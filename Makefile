@@ -58,7 +58,7 @@ compose-deps: system-deps
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq debootstrap >/dev/null; }
 
 # docker-compose.yml end to end on a real Docker engine, offline (tests/compose/compose_e2e.py;
-# needs root). 40-60 min on a busy 2-core host (docs/distributed.md), so not part of `make test`
+# needs root). 20-50 min on a busy 2-core host (docs/distributed.md), so not part of `make test`
 # or .ci/run.
 compose-test: setup compose-deps
 	$(BIN)/python tests/compose/compose_e2e.py
