@@ -34,7 +34,12 @@ class TrainConfig:
     seed: int = 0
     """Seed of every random generator of the run."""
     steps: int = 200_000
-    """Environment steps to train for."""
+    """Environment steps to train for (with `time_budget_s`: at most; `--time-budget` alone
+    leaves it unbounded)."""
+    time_budget_s: float = 0.0
+    """Wall-clock seconds this invocation may take, final evaluation included (`--time-budget
+    2h`, `20m`, `1200`): training stops early enough for the evaluation on every held-out demo
+    to be written by then (`silo.time_budget`). 0 = no limit: train to `steps`."""
     train_demos: str = "data/obstacle-push-train.h5"
     """Training demonstrations (HDF5 made by `silo demos generate`)."""
     eval_demos: str = "data/obstacle-push-test.h5"
@@ -122,6 +127,10 @@ class TrainConfig:
             (self.task in TASK_CHOICES, f"task must be one of {TASK_CHOICES}"),
             (self.meta in META_CHOICES, f"meta must be one of {META_CHOICES}"),
             (self.steps > 0, "steps must be > 0"),
+            (
+                math.isfinite(self.time_budget_s) and self.time_budget_s >= 0.0,
+                "time_budget_s must be a finite number of seconds >= 0 (0 = no limit)",
+            ),
             (1 <= self.meta_window <= 50, "meta_window must be in [1, 50]"),
             (0.0 < self.meta_gamma <= 1.0, "meta_gamma must be in (0, 1]"),
             (0.0 <= self.epsilon_start <= 1.0, "epsilon_start must be in [0, 1]"),
@@ -190,9 +199,9 @@ class TrainConfig:
         return cls(**values)
 
 
-RESUME_FIELDS = ("steps", "torch_threads", "learner_threads", "learner_processes")
+RESUME_FIELDS = ("steps", "time_budget_s", "torch_threads", "learner_threads", "learner_processes")
 """The fields a resumed run takes from its command line instead of its checkpoint: the env-step
-budget and how the updates run (threads, processes: the same numbers either way). Every other
+and wall-clock budgets and how the updates run (threads, processes: the same numbers either way). Every other
 field is the checkpoint's."""
 
 

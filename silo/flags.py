@@ -17,6 +17,10 @@ from pathlib import Path
 from typing import Any
 
 from silo.config import RESUME_FIELDS, TrainConfig, field_help, for_resume, given_fields
+from silo.time_budget import UNBOUNDED_STEPS, parse_duration
+
+DURATION_FLAGS = {"time_budget_s": "--time-budget"}
+"""Fields in seconds whose flag takes a duration (`2h`, `20m`, `90s`, `1200`) under a shorter name."""
 
 RESULT_KEYS = ("success_rate", "coverage", "subgoal_reach_rate", "num_demos")
 """What an entry point prints (one JSON line) of the final evaluation."""
@@ -30,18 +34,30 @@ def add_config_flags(parser: argparse.ArgumentParser) -> None:
     for f in dataclasses.fields(TrainConfig):
         default = getattr(defaults, f.name)
         flag = "--" + f.name.replace("_", "-")
-        parser.add_argument(
-            flag, type=type(default), default=None, help=f"{helps.get(f.name, '')} (default: {default})"
-        )
+        help_text = f"{helps.get(f.name, '')} (default: {default})"
+        if f.name in DURATION_FLAGS:
+            parser.add_argument(DURATION_FLAGS[f.name], flag, dest=f.name, type=_duration, default=None, help=help_text)
+            continue
+        parser.add_argument(flag, type=type(default), default=None, help=help_text)
+
+
+def _duration(text: str) -> float:
+    try:
+        return parse_duration(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
 
 
 def config_from_args(args: argparse.Namespace) -> TrainConfig:
     """A new run's config: the flags set, the defaults for the rest, and the task's demo files
-    (`data/<task>-train.h5`, `data/<task>-test.h5`) unless given. ValueError for a bad value."""
+    (`data/<task>-train.h5`, `data/<task>-test.h5`) unless given; `--time-budget` without
+    `--steps` leaves the steps unbounded (`UNBOUNDED_STEPS`). ValueError for a bad value."""
     values = given_fields(args)
     task = values.get("task", TrainConfig.task)
     values.setdefault("train_demos", f"data/{task}-train.h5")
     values.setdefault("eval_demos", f"data/{task}-test.h5")
+    if values.get("time_budget_s") and "steps" not in values:
+        values["steps"] = UNBOUNDED_STEPS
     return TrainConfig(**values)
 
 

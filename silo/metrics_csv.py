@@ -36,8 +36,12 @@ TRAIN_FIGURES = ("train_subgoal_success", "train_success")
 COUNTERS = ("env_steps", "episodes", "updates", "wall_s", "steps_per_s")
 
 CSV_FIELDS = (*COUNTERS, *EVAL_FIGURES, *TRAIN_FIGURES, "weights_version", "source", *STAT_KEYS)
-"""The distributed learner's columns. The local runner's are the same without `weights_version`
-and `source` (its rows have no `extra`), and the stat columns from its first row that has them."""
+"""The distributed learner's columns."""
+
+LOCAL_CSV_FIELDS = (*COUNTERS, *EVAL_FIGURES, *TRAIN_FIGURES, "eval_demos", "eval_s", *STAT_KEYS)
+"""The local runner's columns: the evaluation runs in the training process, so each row also
+has the demos it used and `eval_s`, the wall seconds spent evaluating so far (this one included):
+`wall_s - eval_s` is the training's own wall-clock."""
 
 
 def train_figures(recent: Iterable[tuple[int, int, bool]]) -> dict[str, float]:
@@ -74,14 +78,15 @@ def eval_row(
 def append_row(path: Path, row: Mapping[str, Any], fields: Sequence[str] | None = None) -> None:
     """Append `row` to the CSV file `path`, with the header first when the file is new.
 
-    `fields`: the columns (missing values blank, others dropped); None: the row's own keys.
+    `fields`: the columns of a new file (missing values blank, others dropped); None: the row's
+    own keys. A file that exists keeps its header's columns (a resumed run's older file included).
     """
-    new = not path.exists()
+    new = not path.exists() or path.stat().st_size == 0
+    if not new:
+        with path.open(newline="") as f:
+            fields = next(csv.reader(f), None) or fields
     with path.open("a", newline="") as f:
-        if fields is None:
-            w = csv.DictWriter(f, fieldnames=list(row))
-        else:
-            w = csv.DictWriter(f, fieldnames=list(fields), restval="", extrasaction="ignore")
+        w = csv.DictWriter(f, fieldnames=list(fields or row), restval="", extrasaction="ignore")
         if new:
             w.writeheader()
         w.writerow(row)

@@ -3,6 +3,8 @@
 Loop: pick a training demonstration, run Algorithm 1 (`rollout`), store the episode, do
 `updates_per_episode` gradient steps of each learner; evaluate on held-out demonstrations
 every `eval_every` env steps and checkpoint every `checkpoint_every` steps and at the end.
+With `time_budget_s` the loop also stops when the final evaluation would no longer fit before
+the deadline (`silo.time_budget`), then evaluates and checkpoints as at `steps`.
 `--resume` restores the last checkpoint (weights, optimisers, replays, RNGs, counters) and
 continues exactly as an uninterrupted run would.
 
@@ -36,9 +38,10 @@ from silo.config import TrainConfig
 from silo.embeddings import wrap_env
 from silo.envs import make_task
 from silo.evaluate import evaluate
-from silo.metrics_csv import EVAL_FIGURES, append_row, eval_row, train_figures
+from silo.metrics_csv import EVAL_FIGURES, LOCAL_CSV_FIELDS, append_row, eval_row, train_figures
 from silo.private_files import make_private_dir
 from silo.rollout import rollout
+from silo.time_budget import UNBOUNDED_STEPS, Deadline
 
 if TYPE_CHECKING:
     from silo.embeddings.refresh import PredictorRefresher
@@ -58,7 +61,7 @@ class MetricsLog:
             self.tb.add_scalar(k, v, step)
 
     def row(self, values: dict[str, Any]) -> None:
-        append_row(self.csv_path, values)
+        append_row(self.csv_path, values, LOCAL_CSV_FIELDS)
 
     def close(self) -> None:
         self.tb.close()
@@ -131,12 +134,14 @@ def train(
     train_demos: list[FloatArray] | None = None,
     eval_demos: list[FloatArray] | None = None,
 ) -> dict[str, Any]:
-    """Train until `cfg.steps` env steps; returns the final held-out evaluation.
+    """Train until `cfg.steps` env steps or `cfg.time_budget_s`; returns the final held-out
+    evaluation (with "stopped_by": "steps" or "time_budget", and "wall_s").
 
     `env` and the demo position arrays default to `cfg.task` and the config's demo files; tests
     pass a fake env and fake demos instead. Raises `TrainingInterrupted` (a KeyboardInterrupt)
     after checkpointing when SIGINT / SIGTERM asks the run to stop.
     """
+    t_entry = time.monotonic()
     torch.set_num_threads(cfg.torch_threads)
     if train_demos is None or eval_demos is None:
         from silo.demos.format import load_demos
@@ -167,11 +172,17 @@ def train(
     next_ckpt = (agent.env_steps // cfg.checkpoint_every + 1) * cfg.checkpoint_every
     every = cfg.embedding_refresh_every
     next_refresh = (agent.env_steps // every + 1) * every if every else 0
-    bar = tqdm(total=cfg.steps, initial=agent.env_steps, disable=not progress, unit="step", smoothing=0.05)
+    total = None if cfg.steps >= UNBOUNDED_STEPS else cfg.steps
+    bar = tqdm(total=total, initial=agent.env_steps, disable=not progress, unit="step", smoothing=0.05)
     start, start_steps = time.monotonic(), agent.env_steps
     stats: dict[str, float] = {}
+    deadline = Deadline(t_entry + cfg.time_budget_s, len(eval_demos)) if cfg.time_budget_s else None
+    eval_timed = False  # the deadline's cost figure: training rollouts until an evaluation is timed
+    eval_s = 0.0
 
     def run_eval(num: int) -> dict[str, Any]:
+        nonlocal eval_timed, eval_s
+        t_eval = time.monotonic()
         result = evaluate(
             env,
             eval_demos[:num],
@@ -181,6 +192,11 @@ def train(
             threshold_m=cfg.threshold_m,
             seed=cfg.seed,
         )
+        took = time.monotonic() - t_eval
+        eval_s += took
+        if deadline is not None:
+            deadline.note_eval(took, num)
+            eval_timed = True
         rate = (agent.env_steps - start_steps) / max(time.monotonic() - start, 1e-9)
         counters = {
             "env_steps": agent.env_steps,
@@ -189,15 +205,18 @@ def train(
             "wall_s": round(time.monotonic() - start, 1),
             "steps_per_s": round(rate, 1),
         }
-        log.row(eval_row(counters, result, train_figures(recent), stats))
+        log.row(eval_row(counters, result, train_figures(recent), stats, eval_demos=num, eval_s=round(eval_s, 2)))
         log.scalars(agent.env_steps, {f"eval/{k}": float(result[k]) for k in EVAL_FIGURES})
         return result
 
     with _StopRequest() as stop:  # a signal ends the loop at an episode boundary
         while agent.env_steps < cfg.steps and stop.requested is None:
+            if deadline is not None and deadline.reached():
+                break
             demo = train_demos[int(agent.rng.integers(len(train_demos)))]
             if refresher is not None:
                 env.record = True  # this episode's frames (not the evaluations') train the predictor
+            t_rollout = time.monotonic()
             res = rollout(
                 env,
                 demo,
@@ -210,6 +229,8 @@ def train(
                 seed=int(agent.rng.integers(2**31)),
                 random_actions=agent.exploring(),
             )
+            if deadline is not None and not eval_timed:
+                deadline.note_eval(time.monotonic() - t_rollout, 1)
             slot = agent.observe(res)
             if refresher is not None:
                 env.record = False
@@ -236,7 +257,7 @@ def train(
                 save_checkpoint(agent, ckpt, extra_dirs=extra_dirs)
     bar.close()
     try:
-        if agent.env_steps < cfg.steps:  # stopped by a signal
+        if stop.requested is not None and agent.env_steps < cfg.steps:  # stopped by a signal
             save_checkpoint(agent, ckpt, extra_dirs=extra_dirs)
             raise TrainingInterrupted(
                 f"{stop.requested}: checkpointed at {agent.env_steps} env steps in {ckpt}; "
@@ -244,6 +265,9 @@ def train(
             )
         final = run_eval(len(eval_demos))
         save_checkpoint(agent, ckpt, extra_dirs=extra_dirs)
+        final["stopped_by"] = "steps" if agent.env_steps >= cfg.steps else "time_budget"
+        final["time_budget_s"] = cfg.time_budget_s
+        final["wall_s"] = round(time.monotonic() - t_entry, 1)
         (out / "final_eval.json").write_text(json.dumps(final, indent=2))
     finally:
         agent.close()

@@ -84,9 +84,18 @@ class Secrets:
         return env
 
 
-def start_replay(run: Started, out: Path, opts: DistributedOptions, net: Network, keys: Secrets, resume: bool) -> str:
+def start_replay(
+    run: Started,
+    out: Path,
+    opts: DistributedOptions,
+    net: Network,
+    keys: Secrets,
+    resume: bool,
+    deadline_unix: float | None = None,
+) -> str:
     """The replay's Redis (the local one started, or `--redis-url`) and the run's control keys
-    (a new run's reset; a resumed run's old "stop" cleared); returns the Redis URL."""
+    (a new run's reset; a resumed run's old "stop" and deadline cleared; `deadline_unix`, when
+    the run has a time budget, set for the learner); returns the Redis URL."""
     if opts.redis_url is None:
         assert keys.password is not None
         run.redis_proc, redis_url = start_run_redis(out, keys.password, net.host, net.bind)
@@ -96,8 +105,11 @@ def start_replay(run: Started, out: Path, opts: DistributedOptions, net: Network
     run.ctl = ctl = ControlPlane(client, opts.key_prefix)
     if resume:
         run.ctl.clear_stop()  # the previous driver's "stop" must not stop the new actors
+        run.ctl.clear_deadline()
     else:
         run.ctl.reset()
+    if deadline_unix is not None:
+        run.ctl.set_deadline(deadline_unix)
     if run.redis_proc is not None:
         run.redis_watch = RedisWatch(run.redis_proc, lambda _down_s: ctl.count_restart("redis")).start()
     return redis_url
@@ -176,7 +188,8 @@ def finish(
 def run_distributed(
     cfg: TrainConfig, out: Path, opts: DistributedOptions | None = None, resume: bool = False
 ) -> dict[str, Any]:
-    """Train `cfg` with the distributed system until `cfg.steps`; returns the final evaluation.
+    """Train `cfg` with the distributed system until `cfg.steps` or `cfg.time_budget_s` (counted
+    from this call; the learner keeps the deadline, `silo.time_budget`); returns the final evaluation.
 
     The returned dict is `final_eval.json` plus a "distributed" entry (actors' counters, learner
     restarts, wall seconds, env steps/s). `resume` continues the run in `out` (its checkpoint's
@@ -186,12 +199,13 @@ def run_distributed(
     A resumed run that has already finished at `cfg.steps` or more returns its final_eval.json
     at once (with "distributed": {"finished_already": True}); nothing is started.
     """
+    t0_unix = time.time()
     ensure_generated_code()
     opts = opts or DistributedOptions()
     check_options(cfg, opts.actors)
     out = Path(out).resolve()
     cfg, start_env_steps = prepare_run_folder(cfg, out, resume)
-    if resume and (done := finished_run(out, cfg.steps)) is not None:
+    if resume and (done := finished_run(out, cfg.steps, cfg.time_budget_s)) is not None:
         # a restarted container / resubmitted job on a run that ended: no second final evaluation
         log.info("%s finished at %d env steps (final_eval.json); nothing to do", out, start_env_steps)
         return {**done, "distributed": {"finished_already": True}}
@@ -202,7 +216,8 @@ def run_distributed(
     try:
         run.started_ray = start_ray(opts)
         net = Network.of(opts)
-        redis_url = start_replay(run, out, opts, net, keys, resume)
+        deadline = t0_unix + cfg.time_budget_s if cfg.time_budget_s else None
+        redis_url = start_replay(run, out, opts, net, keys, resume, deadline)
         replay_addr = serve_replay_stats(run, redis_url, keys, opts, ports["replay_metrics"], net)
         run.learner = learner = start_learner(out, opts, ports, net, redis_url, keys)
         place_actors(

@@ -18,24 +18,31 @@ from typing import Any
 from silo.checkpoint import read_state
 
 
-def finished_run(out: Path, steps: int) -> dict[str, Any] | None:
-    """`final_eval.json` of the run in `out` when it has finished at a budget of `steps` or less.
+def finished_run(out: Path, steps: int, time_budget_s: float = 0.0) -> dict[str, Any] | None:
+    """`final_eval.json` of the run in `out` when it has finished at a budget of `steps` or less,
+    or at its deadline under the same `time_budget_s` (a resume with another budget goes on).
 
-    Finished means: the checkpoint's env steps reach `steps` and metrics.csv's last `final` row
-    was written at exactly those env steps (so a run whose budget was raised and then reached, but
+    Finished means: the checkpoint's env steps reach `steps` (or the final evaluation says it
+    stopped at a time budget of `time_budget_s`) and metrics.csv's last `final` row was written at
+    exactly the checkpoint's env steps (so a run whose budget was raised and then reached, but
     which died before its new final evaluation, is not taken for finished). None otherwise.
     """
     final_json, csv_path = out / "final_eval.json", out / "metrics.csv"
     if not (final_json.is_file() and csv_path.is_file() and (out / "checkpoint" / "state.json").is_file()):
         return None
     env_steps = int(read_state(out / "checkpoint").get("env_steps", 0))
-    if env_steps < steps:
+    final: dict[str, Any] = json.loads(final_json.read_text())
+    at_deadline = (
+        bool(time_budget_s)
+        and final.get("stopped_by") == "time_budget"
+        and float(final.get("time_budget_s", -1.0)) == time_budget_s
+    )
+    if env_steps < steps and not at_deadline:
         return None
     with csv_path.open(newline="") as f:
         finals = [r for r in csv.DictReader(f) if r.get("source") == "final"]
     if not finals or int(float(finals[-1].get("env_steps") or -1)) != env_steps:
         return None
-    final: dict[str, Any] = json.loads(final_json.read_text())
     return final
 
 

@@ -36,6 +36,7 @@ from silo.distributed.weights_service import LearnerStatus, serve_weights
 from silo.evaluate import evaluate
 from silo.metrics import serve_metrics, stop_metrics
 from silo.metrics_csv import train_figures
+from silo.time_budget import Deadline
 
 log = logging.getLogger("services.learner")
 
@@ -54,6 +55,7 @@ class Learner:
         self._interrupt = threading.Event()
         self.final: dict[str, Any] | None = None
         self.publisher: PolicyPublisher | None = None
+        self.deadline: Deadline | None = None
         # read by the gRPC Status handler, which answers from before the end of `_setup`
         self.rates = reporting.Rates()
 
@@ -156,6 +158,32 @@ class Learner:
             info["reported_env_steps"] = int(reported.get("env_steps", 0))
             checkpointing.record_resume(self.out, info)
             log.info("resumed from %s: %s", self.ckpt, info)
+        self.deadline = self._deadline()
+
+    def _deadline(self) -> Deadline | None:
+        """The run's deadline (the driver's, or one from now when this learner is the first to
+        set it), with the cost of a greedy episode timed here; None without a time budget."""
+        if not self.cfg.time_budget_s:
+            return None
+        at = self.ctl.set_deadline(time.time() + self.cfg.time_budget_s)
+        deadline = Deadline(at, len(self.eval_demos), clock=time.time)
+        t = time.monotonic()
+        self._evaluate(self.eval_demos[:1])
+        deadline.note_eval(time.monotonic() - t, 1)
+        log.info("deadline in %.0f s; the final evaluation is kept %.0f s", deadline.left_s(), deadline.reserve_s())
+        return deadline
+
+    def _evaluate(self, demos: list[Any]) -> dict[str, Any]:
+        """The greedy held-out evaluation of the current networks on `demos`."""
+        return evaluate(
+            self.env,
+            demos,
+            self.agent.meta,
+            self.agent.low,
+            window_size=self.cfg.meta_window,
+            threshold_m=self.cfg.threshold_m,
+            seed=self.cfg.seed,
+        )
 
     def _serve_metrics(self) -> None:
         if self.opts.metrics_port < 0:
@@ -302,6 +330,9 @@ class Learner:
                 self.checkpoint()
             if self.trainer.done(k):
                 return True
+            if self.deadline is not None and self.deadline.reached():
+                log.info("time budget: stopping at %d env steps", self.agent.env_steps)
+                return True
         return False
 
     # -- the end ---------------------------------------------------------------------------
@@ -321,15 +352,9 @@ class Learner:
             self.redis_errors += 1
         self.publisher.publish(self.agent)
         self._poll_evals()
-        final = evaluate(
-            self.env,
-            self.eval_demos,
-            self.agent.meta,
-            self.agent.low,
-            window_size=self.cfg.meta_window,
-            threshold_m=self.cfg.threshold_m,
-            seed=self.cfg.seed,
-        )
+        final = self._evaluate(self.eval_demos)
+        final["stopped_by"] = "steps" if self.agent.env_steps >= self.cfg.steps else "time_budget"
+        final["time_budget_s"] = self.cfg.time_budget_s
         self._eval_row(final, "final", self.publisher.version, self.agent.env_steps)
         self._report()
         self.checkpoint()

@@ -11,7 +11,9 @@ Keys (prefix `p`, the replay's key prefix, so one prefix = one run):
 - `p:ctl:endpoints`  hash: role -> "host:port" of each process's Prometheus endpoint;
 - `p:ctl:pids`       hash: role ("actor-0", "evaluator") -> pid of the process in that role now;
 - `p:ctl:restarts`   hash: process kind ("redis", "learner", "actor", "evaluator", "meta_worker")
-                     -> how often one was restarted after it died (`silo_restarts_total`).
+                     -> how often one was restarted after it died (`silo_restarts_total`);
+- `p:ctl:deadline`   string: unix seconds by which a run with a time budget writes its result
+                     (set once per invocation, first writer wins: a restarted learner keeps it).
 
 `consumed_n` drives the actors' back-pressure: an actor pauses while the replay holds more
 than `max_lead` episodes the learner has not consumed yet (see `services.actor`).
@@ -43,6 +45,7 @@ class ControlPlane:
         self.stats_key = f"{key_prefix}:stats"
         self.pids_key = f"{key_prefix}:ctl:pids"
         self.restarts_key = f"{key_prefix}:ctl:restarts"
+        self.deadline_key = f"{key_prefix}:ctl:deadline"
 
     # -- stop --------------------------------------------------------------------------------
     def request_stop(self, reason: str = "done") -> None:
@@ -56,6 +59,17 @@ class ControlPlane:
         """The stop reason, or None while the run goes on. Raises redis.RedisError."""
         v = self.r.get(self.stop_key)
         return None if v is None else _text(v)
+
+    # -- deadline ----------------------------------------------------------------------------
+    def set_deadline(self, unix_s: float) -> float:
+        """The run's deadline: `unix_s` unless one is set already (then that one); unix seconds."""
+        self.r.set(self.deadline_key, repr(float(unix_s)).encode(), nx=True)
+        value = self.r.get(self.deadline_key)
+        return float(_text(value)) if value is not None else float(unix_s)
+
+    def clear_deadline(self) -> None:
+        """Forget the deadline (a new invocation of the run sets its own)."""
+        self.r.delete(self.deadline_key)
 
     # -- learner progress --------------------------------------------------------------------
     def set_progress(self, **values: int | float) -> None:
@@ -119,9 +133,9 @@ class ControlPlane:
 
     def reset(self, endpoints: bool = True) -> None:
         """Delete the control keys (a fresh run on an empty replay); `endpoints=False` keeps the
-        endpoint and pid registries and the restart counts (processes started beside the learner
-        have registered already)."""
+        endpoint and pid registries, the restart counts and the deadline (processes started beside
+        the learner have registered already; the driver set the deadline)."""
         keys = [self.stop_key, self.learner_key, self.evals_key]
         if endpoints:
-            keys += [self.endpoints_key, self.pids_key, self.restarts_key]
+            keys += [self.endpoints_key, self.pids_key, self.restarts_key, self.deadline_key]
         self.r.delete(*keys)
