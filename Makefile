@@ -90,6 +90,7 @@ docs: setup
 	$(BIN)/python scripts/runs_table.py
 	$(BIN)/python scripts/perf_table.py
 	$(BIN)/python scripts/make_results.py
+	$(BIN)/python scripts/time_to_policy.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

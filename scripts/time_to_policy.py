@@ -39,7 +39,13 @@ class Group:
 GROUPS = (
     Group(
         "pick-and-place",
-        "SILO, paper's settings, 20 min budget",
+        "SILO, paper's settings, 20 min, LeanStep env (after)",
+        "results/runs",
+        ("learned-20min-lean-s0", "learned-20min-lean-s1", "learned-20min-lean-s2"),
+    ),
+    Group(
+        "pick-and-place",
+        "SILO, paper's settings, 20 min, robosuite step",
         "results/runs",
         ("learned-20min-s0", "learned-20min-s1", "learned-20min-s2"),
     ),
@@ -127,15 +133,19 @@ def figures(out: Path) -> list[str]:
     written = []
     for task in sorted({g.task for g in GROUPS}):
         fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-        for color, group in zip(("C0", "C1", "C7"), [g for g in GROUPS if g.task == task], strict=False):
+        for color, group in zip(("C0", "C2", "C1", "C7"), [g for g in GROUPS if g.task == task], strict=False):
             for i, name in enumerate(group.names):
                 folder = Path(group.root) / task / name
                 if not (folder / "metrics.csv").is_file():
                     continue
                 rows = read_rows(folder)
                 label = group.label if i == 0 else None
-                axes[0].plot([r["wall_s"] / 60 for r in rows], [r["success_rate"] for r in rows], color=color, label=label)
-                axes[1].plot([r["env_steps"] for r in rows], [r["success_rate"] for r in rows], color=color, label=label)
+                axes[0].plot(
+                    [r["wall_s"] / 60 for r in rows], [r["success_rate"] for r in rows], color=color, label=label
+                )
+                axes[1].plot(
+                    [r["env_steps"] for r in rows], [r["success_rate"] for r in rows], color=color, label=label
+                )
         axes[0].set_xlabel("wall-clock (min)")
         axes[1].set_xlabel("env steps")
         for ax in axes:
@@ -161,7 +171,10 @@ def main() -> int:
     doc = Path(args.docs) / "results.md"
     if args.check:
         if not write(doc, check=True):
-            print("docs/results.md's time-to-policy table is out of date: run python scripts/time_to_policy.py", file=sys.stderr)
+            print(
+                "docs/results.md's time-to-policy table is out of date: run python scripts/time_to_policy.py",
+                file=sys.stderr,
+            )
             return 1
         return 0
     write(doc, check=False)

@@ -13,7 +13,9 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.parametrize("script", ["scripts/runs_table.py", "scripts/perf_table.py", "scripts/make_results.py"])
+@pytest.mark.parametrize(
+    "script", ["scripts/runs_table.py", "scripts/perf_table.py", "scripts/make_results.py", "scripts/time_to_policy.py"]
+)
 def test_generated_doc_is_up_to_date(script: str) -> None:
     env = {**os.environ, "PYTHONPATH": str(ROOT), "MPLBACKEND": "Agg"}
     out = subprocess.run(
