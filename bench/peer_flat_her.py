@@ -43,7 +43,7 @@ import time
 from collections import deque
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 import stable_baselines3
@@ -179,6 +179,12 @@ def machine_info() -> dict[str, Any]:
     }
 
 
+def fail(message: str) -> NoReturn:
+    """Exit with status 2 and `message` as one line on stderr (nothing written yet)."""
+    print(f"peer_flat_her: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n", 1)[0])
     p.add_argument("--task", required=True, help=f"one of {', '.join(TASKS)}")
@@ -204,7 +210,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ]
     for bad, message in problems:
         if bad:
-            p.exit(2, f"peer_flat_her: {message}\n")
+            fail(message)
     args.train_demos = args.train_demos or Path(f"data/{args.task}-train.h5")
     args.test_demos = args.test_demos or Path(f"data/{args.task}-test.h5")
     return args
@@ -216,7 +222,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         train = [demo_subgoals(args.task, d.frames) for d in load_demos(args.train_demos, args.task)]
         test = [demo_subgoals(args.task, d.frames) for d in load_demos(args.test_demos, args.task)]
     except DemoFileError as exc:
-        sys.exit(f"peer_flat_her: {exc}")
+        fail(str(exc))
     torch.set_num_threads(1)
     spec = task_spec(args.task)
     goals = [frames[-1] for frames in train]

@@ -110,17 +110,21 @@ def _run(*args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, timeout=900)
 
 
-def test_bad_input_is_one_line_error(tmp_path: Path) -> None:
+def test_bad_input_is_one_line_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import peer_flat_her
+
     cases = [
         (["--task", "stack", "--steps", "10"], "unknown task 'stack'"),
         (["--task", "pick-and-place", "--time-budget", "0"], "--time-budget must be > 0"),
+        (["--task", "pick-and-place", "--time-budget", "nan"], "--time-budget must be > 0"),
         (["--task", "pick-and-place", "--steps", "10", "--train-demos", str(tmp_path / "none.h5")], "none.h5"),
     ]
     for args, message in cases:
-        done = _run(*args, "--out", str(tmp_path / "out"))
-        assert done.returncode != 0
-        lines = done.stderr.strip().splitlines()
-        assert len(lines) == 1 and message in lines[0], done.stderr[-2000:]
+        with pytest.raises(SystemExit) as exc:
+            peer_flat_her.main([*args, "--out", str(tmp_path / "out")])
+        assert exc.value.code == 2
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert len(lines) == 1 and message in lines[0], lines
     assert not (tmp_path / "out").exists()
 
 
