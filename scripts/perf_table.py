@@ -195,6 +195,26 @@ def actor_memory(d: dict[str, Any]) -> list[Row]:
     ]
 
 
+def scaling_model(d: dict[str, Any]) -> list[Row]:
+    by_n = {p["actors"]: p for p in d["predictions"]}
+    figure = "; ".join(
+        f"{n} actors {by_n[n]['env_steps_per_s']:.0f} env steps/s ({by_n[n]['bottleneck']})" for n in (8, 32, 128)
+    )
+    checks = d["check"]
+    base = (
+        "; ".join(f"{c['actors']} actor(s) {c['measured_env_steps_per_s']:.1f} env steps/s" for c in checks)
+        + " measured here"
+        if checks
+        else "no check runs"
+    )
+    ratio = (
+        ", ".join(f"{c['measured_over_predicted']:.2f}" for c in checks) + " (measured / predicted on this machine)"
+        if checks
+        else "-"
+    )
+    return [(f"scaling model ({d['task']}, one learner, N actors; predicted)", figure, base, ratio, "-")]
+
+
 BENCHES: dict[str, Callable[[dict[str, Any]], list[Row]]] = {
     "env_speed": env_speed,
     "learner_speed": learner_speed,
@@ -204,6 +224,7 @@ BENCHES: dict[str, Callable[[dict[str, Any]], list[Row]]] = {
     "replay_insert": replay_insert,
     "distributed_speed": distributed_speed,
     "actor_memory": actor_memory,
+    "scaling_model": scaling_model,
 }
 """Each benchmark in `make bench` order: the rows its `bench/results/<name>.json` gives."""
 
@@ -260,6 +281,9 @@ def render(results: Path) -> str:
     learner = results / "learner_speed.json"
     if learner.is_file():
         out += ["", "## Why the learner ratio needs a second process", ""] + notes(json.loads(learner.read_text()))
+    scaling = results / "scaling_model.json"
+    if scaling.is_file():
+        out += ["", "## Scaling beyond this machine", ""] + scaling_notes(json.loads(scaling.read_text()))
     return "\n".join(out) + "\n"
 
 
@@ -288,6 +312,96 @@ def actor_memory_notes(d: dict[str, Any]) -> list[str]:
         "1.25 GB of address space, partly touched), torch's and robosuite's libraries (their file pages are",
         "shared between actors: see PSS) and Ray's worker.",
     ]
+    return out
+
+
+def _ms(x: float) -> str:
+    return f"{x * 1e3:.2f}"
+
+
+def scaling_notes(d: dict[str, Any]) -> list[str]:
+    """`bench/scaling_model.py`: the measured parts, the predicted rates and the check on this machine."""
+    m, p, t = d["measured"], d["parts"], d["success_target"]
+    a, lrn, rb, ri, w = m["actor"], m["learner"], m["redis_bytes_per_episode"], m["redis_insert"], m["weights"]
+    rr = d["replay_ratio"]
+    load = d["machine"]
+    out = [
+        "`python bench/scaling_model.py` measures the parts of the distributed runner in CPU seconds on this",
+        f"host ({load['cpus']} cores; load average {load['load_average_start']} at the start, "
+        f"{load['load_average_end']} at the end, the benchmark at niceness {load['niceness']}) and predicts "
+        "env steps/s for N actors and one learner as the smallest of the limits below.",
+        "",
+        "| part | measured |",
+        "|---|---|",
+        f"| actor, per env step (RolloutWorker: Algorithm 1, insert, a weight fetch per episode) | "
+        f"{_ms(a['cpu_s_per_step'])} ms CPU: env {_ms(a['env_cpu_s_per_step'])}, policy inference "
+        f"{_ms(a['policy_cpu_s_per_step'])}, the rest {_ms(a['rest_cpu_s_per_step'])} |",
+        f"| learner, per gradient step (sample + HER + SAC + meta double DQN, chunks of {lrn['update_chunk']}) | "
+        f"{_ms(lrn['cpu_s_per_update'])} ms CPU |",
+        "| learner, per consumed episode (mirror, publish, one fetch served) | "
+        f"{_ms(lrn['cpu_s_per_episode'])} ms CPU: "
+        f"mirror {_ms(lrn['mirror_cpu_s_per_episode'])}, publish {_ms(lrn['publish_cpu_s'])}, fetch "
+        f"{_ms(lrn['weight_fetch_cpu_s_both_sides'])} |",
+        f"| replay ratio | {rr['updates_per_episode']} gradient steps per {rr['steps_per_episode']:.0f}-step episode = "
+        f"{rr['updates_per_env_step']:.3g} per env step (the longest recorded w=7 run: "
+        f"{rr['recorded_run_updates_per_env_step']}) |",
+        f"| Redis, per episode | {rb['encoded_fields']:.0f} B encoded, hash {rb['hash_memory_usage']:.0f} B "
+        f"(`MEMORY USAGE`), stream entry {rb['stream_entry_memory_usage']:.0f} B, AOF {rb['aof_growth']:.0f} B; "
+        f"redis-server CPU {_ms(ri['cpu_s_per_insert'])} ms per insert, {_ms(ri['cpu_s_per_mirrored_episode'])} ms "
+        "per mirrored episode |",
+        f"| Redis inserts, `appendfsync always` | {ri['one_client_episodes_per_s']:.0f} episodes/s (1 client), "
+        f"{ri['clients_episodes_per_s']:.0f}/s ({ri['clients']} clients in threads) |",
+        f"| weight fetch | {w['grpc_message_bytes']} B message ({w['safetensors_bytes']} B safetensors, "
+        f"{w['tensors']} tensors); {_ms(lrn['weight_fetch_wall_s_loopback'])} ms over loopback |",
+        "",
+        "Limits (env steps/s): actors N / actor CPU per step; learner 1 / (updates per step x update CPU + "
+        "episode CPU / steps per episode) = "
+        f"{1 / p['learner_cpu_s_per_step']:.1f}; Redis steps per episode x the lower of 1 / its CPU per episode "
+        f"and its measured insert rate; network {p['link_bytes_per_s'] * 8 / 1e9:.0f} Gbit/s / "
+        f"{p['link_bytes_per_step']:.0f} B per env step (a weight fetch per episode, each episode sent twice). "
+        "Assumed: " + "; ".join(d["assumptions"]) + ".",
+        "",
+        f"| actors | env steps/s | bottleneck | hours to {t['success']:.2f} on {d['task']} | "
+        "if the learner kept up: env steps/s (bottleneck) |",
+        "|---|---|---|---|---|",
+    ]
+    for row in d["predictions"]:
+        alone = row["if_the_learner_kept_up"]
+        out.append(
+            f"| {row['actors']} | {row['env_steps_per_s']:.1f} | {row['bottleneck']} | {row['hours_to_target']:.1f} | "
+            f"{alone['env_steps_per_s']:.0f} ({alone['bottleneck']}) |"
+        )
+    cross, alone_cross = d["crossovers"], d["crossovers_if_the_learner_kept_up"]
+
+    def at(n: int | None) -> str:
+        return f"from {n} actors" if n is not None else "not within 2^20 actors"
+
+    out += [
+        "| GPU learner | not measured | | | |",
+        "",
+        f"The hours are {t['env_steps']:,} env steps (the median over the recorded {', '.join(t['from'])} "
+        f"runs of the env steps at which each first reached {t['success']:.2f} success; a warm-started run counts "
+        f"the run it started from; not reached: {', '.join(t['not_reached']) or 'none'}) over the predicted rate.",
+        f"The learner is the bottleneck {at(cross['learner'])}; Redis {at(cross['redis'])} and the network "
+        f"{at(cross['network'])} with one learner. If the learner kept up (a faster learner or more of them), "
+        f"Redis would be the bottleneck {at(alone_cross['redis'])} and the network {at(alone_cross['network'])}. "
+        f"GPU learner: {d['gpu_learner']}.",
+        "",
+        "Check on this machine: `services.train.run_distributed` (local Ray, redis-server, learner process) with 1,",
+        "2 and 4 actors, predicted with C = min(N + 1, cores) cores shared by the actors, the learner and Redis,",
+        "and with the cores two nice-19 spinning processes got right before each run (the host ran other work):",
+        "",
+        "| actors | measured env steps/s | predicted (cores, bottleneck) | measured / predicted | "
+        "cores available | predicted with them | measured / predicted |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for c in d["check"]:
+        out.append(
+            f"| {c['actors']} | {c['measured_env_steps_per_s']:.1f} | {c['predicted_env_steps_per_s']:.1f} "
+            f"({c['predicted_cores']}, {c['predicted_bottleneck']}) | {c['measured_over_predicted']:.2f} | "
+            f"{c['available_cores_before']} | {c['predicted_load_adjusted_env_steps_per_s']:.1f} | "
+            f"{c['measured_over_predicted_load_adjusted']:.2f} |"
+        )
     return out
 
 
