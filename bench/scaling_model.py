@@ -559,14 +559,15 @@ def check_runs(cfg: Any, tmp: Path, actors: list[int]) -> list[dict[str, Any]]:
     return out
 
 
-def run_updates_per_step(cfg: Any, steps_per_episode: float) -> float:
-    """Gradient steps per env step of a run of `cfg.steps` (the limiter's exact count after warm-up)."""
-    episodes = math.ceil(cfg.steps / steps_per_episode)
-    updates = int(cfg.updates_per_episode) * max(0, episodes - max(1, int(cfg.warmup_episodes)) + 1)
+def run_updates_per_step(steps: int, updates_per_episode: int, warmup: int, steps_per_episode: float) -> float:
+    """Gradient steps per env step of a run of `steps` env steps (the limiter's exact count after warm-up)."""
+    episodes = math.ceil(steps / steps_per_episode)
+    updates = updates_per_episode * max(0, episodes - max(1, warmup) + 1)
     return float(updates / (episodes * steps_per_episode))
 
 
-def build(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
+def measure(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
+    """The measured figures (the parts and the check runs), before any modelling."""
     from bench.distributed_speed import demo_files
     from silo.config import TrainConfig
     from silo.distributed.runtime import load_demo_positions, save_demo_positions
@@ -592,88 +593,102 @@ def build(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
     print(f"measuring the parts ({args.episodes} actor episodes) ...", flush=True)
     m = measure_parts(cfg, tmp, args.episodes, args.clients, args.copies)
     print(json.dumps(m, indent=2, default=float), flush=True)
-    spe = m["redis_bytes_per_episode"]["steps_per_episode"]
-    ins = m["redis_insert"]
-    parts = Parts(
-        actor_cpu_s_per_step=m["actor"]["cpu_s_per_step"],
-        learner_cpu_s_per_update=m["learner"]["cpu_s_per_update"],
-        learner_cpu_s_per_episode=m["learner"]["cpu_s_per_episode"],
-        updates_per_step=cfg.updates_per_episode / spe,
-        steps_per_episode=spe,
-        redis_cpu_s_per_episode=ins["cpu_s_per_insert"] + ins["cpu_s_per_mirrored_episode"],
-        redis_episodes_per_s=max(ins["one_client_episodes_per_s"], ins["clients_episodes_per_s"]),
-        weight_fetch_bytes=float(m["weights"]["grpc_message_bytes"]),
-        episode_bytes=float(m["redis_bytes_per_episode"]["encoded_fields"]),
-    )
-    lineages = steps_to_success(ROOT / "results/runs/obstacle-push")
-    target = success_target(lineages)
-    table = []
-    for n in TABLE_ACTORS:
-        p = predict(parts, n)
-        p["hours_to_target"] = hours(target["env_steps"], p["env_steps_per_s"])
-        alone = predict(parts, n, without=("learner",))
-        p["if_the_learner_kept_up"] = {"env_steps_per_s": alone["env_steps_per_s"], "bottleneck": alone["bottleneck"]}
-        table.append(p)
-    checks = []
-    cpus = os.cpu_count() or 1
     # the check runs' final evaluation (not timed) on 2 test demonstrations instead of all of them
     few = save_demo_positions(tmp / "eval-2.npz", load_demo_positions(test, cfg.task)[:2])
     check_cfg = dataclasses.replace(cfg, eval_demos=str(few))
-    for got in check_runs(check_cfg, tmp, args.check_actors) if args.check_actors else []:
-        n = got["actors"]
-        run_parts = Parts(**{**asdict(parts), "updates_per_step": run_updates_per_step(cfg, spe)})
-        nominal = predict(run_parts, n, min(n + 1, cpus))
-        loaded = predict(run_parts, n, min(n + 1, max(got["available_cores_before"], 0.05)))
-        used = predict(run_parts, n, min(n + 1, max(got["cores_used"], 0.05)))
-        measured = got["learner_env_steps_per_s"]
-        checks.append(
-            {
-                "actors": n,
-                "measured_env_steps_per_s": measured,
-                "predicted_cores": nominal["cores"],
-                "predicted_env_steps_per_s": nominal["env_steps_per_s"],
-                "predicted_bottleneck": nominal["bottleneck"],
-                "measured_over_predicted": measured / nominal["env_steps_per_s"],
-                "available_cores_before": got["available_cores_before"],
-                "predicted_load_adjusted_cores": loaded["cores"],
-                "predicted_load_adjusted_env_steps_per_s": loaded["env_steps_per_s"],
-                "measured_over_predicted_load_adjusted": measured / loaded["env_steps_per_s"],
-                "cores_used": got["cores_used"],
-                "predicted_cores_used_env_steps_per_s": used["env_steps_per_s"],
-                "predicted_cores_used_bottleneck": used["bottleneck"],
-                "measured_over_predicted_cores_used": measured / used["env_steps_per_s"],
-                "run": got,
-            }
-        )
+    runs = check_runs(check_cfg, tmp, args.check_actors) if args.check_actors else []
+    keys = ("meta_window", "updates_per_episode", "batch_size", "hidden", "torch_threads", "learner_processes")
     return {
         "task": cfg.task,
         "demos": demos,
-        "config": {
-            k: getattr(cfg, k)
-            for k in (
-                "meta_window",
-                "updates_per_episode",
-                "batch_size",
-                "hidden",
-                "torch_threads",
-                "learner_processes",
-            )
-        },
+        "config": {k: getattr(cfg, k) for k in keys}
+        | {"check_steps": cfg.steps, "check_warmup_episodes": cfg.warmup_episodes},
         "machine": {
-            "cpus": cpus,
+            "cpus": os.cpu_count() or 1,
             "python": platform.python_version(),
             "load_average_start": [round(x, 2) for x in load0],
             "load_average_end": [round(x, 2) for x in os.getloadavg()],
             "niceness": os.nice(0),
         },
         "measured": m,
+        "check_runs": runs,
+    }
+
+
+def parts_of(m: dict[str, Any], updates_per_episode: int) -> Parts:
+    spe = m["redis_bytes_per_episode"]["steps_per_episode"]
+    ins = m["redis_insert"]
+    return Parts(
+        actor_cpu_s_per_step=m["actor"]["cpu_s_per_step"],
+        learner_cpu_s_per_update=m["learner"]["cpu_s_per_update"],
+        learner_cpu_s_per_episode=m["learner"]["cpu_s_per_episode"],
+        updates_per_step=updates_per_episode / spe,
+        steps_per_episode=spe,
+        redis_cpu_s_per_episode=ins["cpu_s_per_insert"] + ins["cpu_s_per_mirrored_episode"],
+        redis_episodes_per_s=max(ins["one_client_episodes_per_s"], ins["clients_episodes_per_s"]),
+        weight_fetch_bytes=float(m["weights"]["grpc_message_bytes"]),
+        episode_bytes=float(m["redis_bytes_per_episode"]["encoded_fields"]),
+    )
+
+
+def saturation(parts: Parts, part: str) -> dict[str, Any]:
+    """A part's limit (env steps/s, own cores) and the actors whose steps reach it."""
+    limit = predict(parts, 1)["limits"][part]
+    return {"env_steps_per_s": limit, "actors_to_reach": math.ceil(limit * parts.actor_cpu_s_per_step)}
+
+
+def check(parts: Parts, runs: list[dict[str, Any]], cpus: int, updates_per_episode: int, warmup: int) -> list[Any]:
+    """Each check run against the model with the cores it could have had."""
+    out = []
+    for got in runs:
+        n = got["actors"]
+        ratio = run_updates_per_step(got["learner_env_steps"], updates_per_episode, warmup, parts.steps_per_episode)
+        run_parts = dataclasses.replace(parts, updates_per_step=ratio)
+        row: dict[str, Any] = {"actors": n, "measured_env_steps_per_s": got["learner_env_steps_per_s"]}
+        for name, cores in (
+            ("machine", min(n + 1, cpus)),
+            ("probe", min(n + 1, max(got["available_cores_before"], 0.05))),
+            ("used", min(n + 1, max(got["cores_used"], 0.05))),
+        ):
+            p = predict(run_parts, n, cores)
+            row[f"{name}_cores"] = cores
+            row[f"{name}_predicted_env_steps_per_s"] = p["env_steps_per_s"]
+            row[f"{name}_bottleneck"] = p["bottleneck"]
+            row[f"{name}_measured_over_predicted"] = got["learner_env_steps_per_s"] / p["env_steps_per_s"]
+        row["run"] = got
+        out.append(row)
+    return out
+
+
+def model(raw: dict[str, Any]) -> dict[str, Any]:
+    """`raw` (what `measure` returns) with the parts, the predictions and the check added."""
+    cfg = raw["config"]
+    spi = int(cfg["updates_per_episode"])
+    parts = parts_of(raw["measured"], spi)
+    lineages = steps_to_success(ROOT / "results/runs/obstacle-push")
+    target = success_target(lineages)
+    # over a whole run, episodes end early once the policy succeeds: the recorded runs' gradient
+    # steps per env step are higher than one fresh episode's, and so are the episodes per step
+    ratio = recorded_ratio(ROOT / "results/runs/obstacle-push") or parts.updates_per_step
+    run_avg = dataclasses.replace(parts, updates_per_step=ratio, steps_per_episode=spi / ratio)
+    table = []
+    for n in TABLE_ACTORS:
+        p = predict(parts, n)
+        avg = predict(run_avg, n)
+        p["run_average"] = {"env_steps_per_s": avg["env_steps_per_s"], "bottleneck": avg["bottleneck"]}
+        p["hours_to_target"] = hours(target["env_steps"], avg["env_steps_per_s"])
+        alone = predict(parts, n, without=("learner",))
+        p["if_the_learner_kept_up"] = {"env_steps_per_s": alone["env_steps_per_s"], "bottleneck": alone["bottleneck"]}
+        table.append(p)
+    return {
+        **raw,
         "replay_ratio": {
-            "updates_per_episode": cfg.updates_per_episode,
-            "steps_per_episode": spe,
+            "updates_per_episode": spi,
+            "steps_per_episode": parts.steps_per_episode,
             "updates_per_env_step": parts.updates_per_step,
             "limiter": "SampleToInsertRatio(samples_per_insert=updates_per_episode, min_size=warmup_episodes, "
             "error_buffer=max(1, updates_per_episode)); actors pause at max_lead = max(8, 4 N) unconsumed episodes",
-            "recorded_run_updates_per_env_step": recorded_ratio(ROOT / "results/runs/obstacle-push"),
+            "recorded_run_updates_per_env_step": ratio,
         },
         "parts": asdict(parts)
         | {
@@ -688,16 +703,19 @@ def build(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
             "Redis: the measured insert rate with appendfsync always is a lower bound (more clients "
             "share each fsync); its CPU limit counts one insert and one mirror read per episode",
             "CPU seconds measured on this host (2-core VM under other load): a faster core divides every part",
+            "hours to the target: at the recorded runs' gradient steps per env step (episodes shorten as the "
+            "policy succeeds)",
         ],
         "success_target": target,
         "recorded_lineages": lineages,
         "predictions": table,
+        "saturation": {part: saturation(parts, part) for part in ("learner", "redis", "network")},
         "crossovers": {part: crossover(parts, part) for part in ("learner", "redis", "network")},
         "crossovers_if_the_learner_kept_up": {
             part: crossover(parts, part, without=("learner",)) for part in ("redis", "network")
         },
         "gpu_learner": "not measured: no GPU machine was available for this benchmark",
-        "check": checks,
+        "check": check(parts, raw["check_runs"], int(raw["machine"]["cpus"]), spi, cfg.get("check_warmup_episodes", 4)),
     }
 
 
@@ -735,12 +753,12 @@ def print_tables(res: dict[str, Any]) -> None:
     print(f"gpu learner: {res['gpu_learner']}")
     for c in res["check"]:
         print(
-            f"check {c['actors']} actor(s): measured {c['measured_env_steps_per_s']:.1f}, predicted "
-            f"{c['predicted_env_steps_per_s']:.1f} ({c['predicted_bottleneck']}, {c['predicted_cores']} cores): "
-            f"{c['measured_over_predicted']:.2f}; load-adjusted ({c['predicted_load_adjusted_cores']} cores) "
-            f"{c['predicted_load_adjusted_env_steps_per_s']:.1f}: {c['measured_over_predicted_load_adjusted']:.2f}; "
-            f"with the {c['cores_used']:.2f} cores the run used {c['predicted_cores_used_env_steps_per_s']:.1f}: "
-            f"{c['measured_over_predicted_cores_used']:.2f}"
+            f"check {c['actors']} actor(s): measured {c['measured_env_steps_per_s']:.1f} env steps/s; predicted "
+            + "; ".join(
+                f"{k} {c[k + '_cores']} cores {c[k + '_predicted_env_steps_per_s']:.1f} ({c[k + '_bottleneck']}): "
+                f"{c[k + '_measured_over_predicted']:.2f}"
+                for k in ("machine", "probe", "used")
+            )
         )
 
 
@@ -762,12 +780,20 @@ def main() -> int:
     p.add_argument("--check-steps", type=int, default=1500, help="env steps of each check run")
     p.add_argument("--check-actors", type=int, nargs="*", default=[1, 2, 4])
     p.add_argument("--out", default=str(ROOT / "bench" / "results"))
+    p.add_argument("--remodel", metavar="JSON", help="no measuring: model the measured figures of this result file")
     args = p.parse_args()
-    tmp = Path(tempfile.mkdtemp(prefix="silo-scaling-"))
-    try:
-        res = rounded(build(args, tmp))
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+    if args.remodel:
+        raw = json.loads(Path(args.remodel).read_text())
+        if "check_runs" not in raw:  # a file written before the check runs were kept apart
+            raw["check_runs"] = [c["run"] for c in raw.get("check", [])]
+        raw = {k: raw[k] for k in ("task", "demos", "config", "machine", "measured", "check_runs")}
+        res = rounded(model(raw))
+    else:
+        tmp = Path(tempfile.mkdtemp(prefix="silo-scaling-"))
+        try:
+            res = rounded(model(measure(args, tmp)))
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
     print_tables(res)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

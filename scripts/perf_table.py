@@ -208,7 +208,8 @@ def scaling_model(d: dict[str, Any]) -> list[Row]:
         else "no check runs"
     )
     ratio = (
-        ", ".join(f"{c['measured_over_predicted']:.2f}" for c in checks) + " (measured / predicted on this machine)"
+        ", ".join(f"{c['used_measured_over_predicted']:.2f}" for c in checks)
+        + " (measured / predicted with the cores each run got)"
         if checks
         else "-"
     )
@@ -371,36 +372,47 @@ def scaling_notes(d: dict[str, Any]) -> list[str]:
             f"| {row['actors']} | {row['env_steps_per_s']:.1f} | {row['bottleneck']} | {row['hours_to_target']:.1f} | "
             f"{alone['env_steps_per_s']:.0f} ({alone['bottleneck']}) |"
         )
-    cross, alone_cross = d["crossovers"], d["crossovers_if_the_learner_kept_up"]
+    sat = d["saturation"]
 
-    def at(n: int | None) -> str:
-        return f"from {n} actors" if n is not None else "not within 2^20 actors"
+    def reach(part: str) -> str:
+        return f"{sat[part]['env_steps_per_s']:,.0f} env steps/s, reached by {sat[part]['actors_to_reach']:,} actors"
 
     out += [
         "| GPU learner | not measured | | | |",
         "",
-        f"The hours are {t['env_steps']:,} env steps (the median over the recorded {', '.join(t['from'])} "
-        f"runs of the env steps at which each first reached {t['success']:.2f} success; a warm-started run counts "
-        f"the run it started from; not reached: {', '.join(t['not_reached']) or 'none'}) over the predicted rate.",
-        f"The learner is the bottleneck {at(cross['learner'])}; Redis {at(cross['redis'])} and the network "
-        f"{at(cross['network'])} with one learner. If the learner kept up (a faster learner or more of them), "
-        f"Redis would be the bottleneck {at(alone_cross['redis'])} and the network {at(alone_cross['network'])}. "
-        f"GPU learner: {d['gpu_learner']}.",
+        f"Hours: {t['env_steps']:,} env steps (the median over the recorded {', '.join(t['from'])} runs of the",
+        f"env steps at which each first reached {t['success']:.2f} success; a warm-started run counts the run it",
+        f"started from; not reached: {', '.join(t['not_reached']) or 'none'}) over the rate predicted at the",
+        f"recorded runs' {rr['recorded_run_updates_per_env_step']} gradient steps per env step (episodes end early",
+        "once the policy succeeds, so a run's gradient steps per env step exceed one fresh episode's).",
         "",
-        "Check on this machine: `services.train.run_distributed` (local Ray, redis-server, learner process) with 1,",
-        "2 and 4 actors, predicted with C = min(N + 1, cores) cores shared by the actors, the learner and Redis,",
-        "and with the cores two nice-19 spinning processes got right before each run (the host ran other work):",
+        f"Where each part saturates (own cores): the learner at {reach('learner')}; Redis at {reach('redis')};",
+        f"the network at {reach('network')}. So one learner is the bottleneck from "
+        f"{d['crossovers']['learner']} actor(s) on: more actors add nothing until the learner is faster (a GPU,",
+        "`--learner-processes 2`, a faster core) or split; Redis becomes the bottleneck next, from "
+        f"{d['crossovers_if_the_learner_kept_up']['redis']} actors if the learner kept up. GPU learner: "
+        f"{d['gpu_learner']}.",
         "",
-        "| actors | measured env steps/s | predicted (cores, bottleneck) | measured / predicted | "
-        "cores available | predicted with them | measured / predicted |",
-        "|---|---|---|---|---|---|---|",
+        "Check on this machine: `services.train.run_distributed` (local Ray, redis-server, learner process) for "
+        f"{'/'.join(str(n) for n in sorted({c['run']['learner_env_steps'] for c in d['check']}))}",
+        "env steps each, measured from the learner's first episode to the end of training (`learner_summary.json`),",
+        "predicted with C = min(N + 1, cores) cores shared by the actors, the learner and Redis, where cores is:",
+        "this machine's count; what two nice-19 spinning processes got right before the run (the host ran other",
+        "work); what the run's process tree (Ray, Redis, learner, actors) got per wall second over the whole run",
+        "(start-up and final evaluation included):",
+        "",
+        "| actors | measured env steps/s | machine cores: predicted (bottleneck), measured / predicted | "
+        "probe cores: predicted, ratio | cores the run got: predicted, ratio |",
+        "|---|---|---|---|---|",
     ]
     for c in d["check"]:
         out.append(
-            f"| {c['actors']} | {c['measured_env_steps_per_s']:.1f} | {c['predicted_env_steps_per_s']:.1f} "
-            f"({c['predicted_cores']}, {c['predicted_bottleneck']}) | {c['measured_over_predicted']:.2f} | "
-            f"{c['available_cores_before']} | {c['predicted_load_adjusted_env_steps_per_s']:.1f} | "
-            f"{c['measured_over_predicted_load_adjusted']:.2f} |"
+            f"| {c['actors']} | {c['measured_env_steps_per_s']:.1f} | {c['machine_cores']}: "
+            f"{c['machine_predicted_env_steps_per_s']:.1f} ({c['machine_bottleneck']}), "
+            f"{c['machine_measured_over_predicted']:.2f} | {c['probe_cores']}: "
+            f"{c['probe_predicted_env_steps_per_s']:.1f}, {c['probe_measured_over_predicted']:.2f} | "
+            f"{c['used_cores']:.2f}: {c['used_predicted_env_steps_per_s']:.1f}, "
+            f"{c['used_measured_over_predicted']:.2f} |"
         )
     return out
 

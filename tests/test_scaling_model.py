@@ -19,7 +19,6 @@ from bench.scaling_model import (
     steps_to_success,
     success_target,
 )
-from silo.config import TrainConfig
 
 PARTS = Parts(
     actor_cpu_s_per_step=0.02,  # 50 env steps/s per actor
@@ -73,8 +72,8 @@ def test_crossovers() -> None:
 
 
 def test_run_updates_per_step_counts_the_warmup() -> None:
-    cfg = TrainConfig(steps=1500, updates_per_episode=50, warmup_episodes=4)
-    assert run_updates_per_step(cfg, 50.0) == pytest.approx(50 * 27 / 1500)
+    assert run_updates_per_step(1500, 50, 4, 50.0) == pytest.approx(50 * 27 / 1500)
+    assert run_updates_per_step(100, 50, 4, 50.0) == 0.0
 
 
 def _run(root: Path, name: str, rates: list[tuple[int, float]], window: int, seed: int, warm: str = "") -> None:
