@@ -353,14 +353,14 @@ def measure_parts(cfg: Any, tmp: Path, episodes: int, clients: int, copies: int)
             "server threads included); env and policy: thread CPU of env.step/reset and act/select",
         }
         keys = [k for k in r.scan_iter(match="silo:ep:0:*", count=1000)]
-        hashes = [r.memory_usage(k) or 0 for k in keys]
+        hashes = [r.memory_usage(k, samples=0) or 0 for k in keys]  # every field, not an estimate
         fields = [sum(r.hstrlen(k, f) for f in r.hkeys(k)) for k in keys]
         stored = int(r.xlen("silo:episodes"))
         out["redis_bytes_per_episode"] = {
             "episodes_stored": stored,
             "encoded_fields": statistics.mean(fields),
             "hash_memory_usage": statistics.mean(hashes),
-            "stream_entry_memory_usage": (r.memory_usage("silo:episodes") or 0) / stored,
+            "stream_entry_memory_usage": (r.memory_usage("silo:episodes", samples=0) or 0) / stored,
             "used_memory_growth": (int(r.info("memory")["used_memory"]) - used_mem0) / episodes,
             "aof_growth": (aof_bytes(tmp / "redis") - aof0) / episodes,
             "steps_per_episode": steps / episodes,

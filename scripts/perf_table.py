@@ -346,8 +346,8 @@ def scaling_notes(d: dict[str, Any]) -> list[str]:
         f"| replay ratio | {rr['updates_per_episode']} gradient steps per {rr['steps_per_episode']:.0f}-step episode = "
         f"{rr['updates_per_env_step']:.3g} per env step (the longest recorded w=7 run: "
         f"{rr['recorded_run_updates_per_env_step']}) |",
-        f"| Redis, per episode | {rb['encoded_fields']:.0f} B encoded, hash {rb['hash_memory_usage']:.0f} B "
-        f"(`MEMORY USAGE`), stream entry {rb['stream_entry_memory_usage']:.0f} B, AOF {rb['aof_growth']:.0f} B; "
+        f"| Redis, per episode | {rb['encoded_fields']:.0f} B encoded fields, `used_memory` "
+        f"+{rb['used_memory_growth']:.0f} B, AOF +{rb['aof_growth']:.0f} B; "
         f"redis-server CPU {_ms(ri['cpu_s_per_insert'])} ms per insert, {_ms(ri['cpu_s_per_mirrored_episode'])} ms "
         "per mirrored episode |",
         f"| Redis inserts, `appendfsync always` | {ri['one_client_episodes_per_s']:.0f} episodes/s (1 client), "
