@@ -545,10 +545,22 @@ def check_runs(cfg: Any, tmp: Path, actors: list[int]) -> list[dict[str, Any]]:
         cores = available_cores()
         load = os.getloadavg()
         print(f"check: {n} actor(s), {cfg.steps} env steps (nice-19 cores available: {cores}) ...", flush=True)
-        t = time.perf_counter()
-        with TreeCpu() as tree:
-            got = bench_end_to_end(cfg, tmp, n)
+        errors: list[str] = []
+        for _ in range(2):  # Ray's node start gives up after 30 s, which a loaded host can exceed
+            t = time.perf_counter()
+            try:
+                with TreeCpu() as tree:
+                    got = bench_end_to_end(cfg, tmp, n)
+                break
+            except Exception as exc:
+                errors.append(f"{type(exc).__name__}: {exc}".splitlines()[0])
+                print(f"check with {n} actor(s) failed: {errors[-1]}", flush=True)
+                time.sleep(10)
+        else:
+            out.append({"actors": n, "errors": errors})
+            continue
         wall = time.perf_counter() - t
+        got["failed_attempts"] = errors
         got["tree_cpu_s"] = tree.used_s()
         got["tree_wall_s"] = wall
         got["cores_used"] = tree.used_s() / wall
@@ -566,17 +578,18 @@ def run_updates_per_step(steps: int, updates_per_episode: int, warmup: int, step
     return float(updates / (episodes * steps_per_episode))
 
 
-def measure(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
-    """The measured figures (the parts and the check runs), before any modelling."""
-    from bench.distributed_speed import demo_files
-    from silo.config import TrainConfig
-    from silo.distributed.runtime import load_demo_positions, save_demo_positions
+RAW_KEYS = ("task", "demos", "config", "machine", "measured", "check_runs")
+"""What `measure` returns and `model` reads."""
 
-    train, test, demos = demo_files(tmp)
+
+def run_config(steps: int, train: str, test: str) -> Any:
+    """The `TrainConfig` measured: the recorded w=7 runs' learning settings, `steps` env steps."""
+    from silo.config import TrainConfig
+
     runs_cfg = json.loads((ROOT / "results/runs/obstacle-push/learned-w7-s2-dist2-802k/config.json").read_text())
-    cfg = TrainConfig(
+    return TrainConfig(
         task="obstacle-push",
-        steps=args.check_steps,
+        steps=steps,
         meta_window=int(runs_cfg["meta_window"]),
         updates_per_episode=int(runs_cfg["updates_per_episode"]),
         batch_size=int(runs_cfg["batch_size"]),
@@ -589,14 +602,36 @@ def measure(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
         train_demos=train,
         eval_demos=test,
     )
+
+
+def check_config(raw: dict[str, Any], tmp: Path) -> Any:
+    """The check runs' config of a result file: its steps, its demos' files, 2 evaluation demos."""
+    from bench.distributed_speed import demo_files
+
+    train, test, _ = demo_files(tmp)
+    steps = int(raw["config"].get("check_steps") or raw["check_runs"][0]["learner_env_steps"])
+    return two_eval_demos(run_config(steps, train, test), test, tmp)
+
+
+def two_eval_demos(cfg: Any, test: str, tmp: Path) -> Any:
+    """`cfg` with its final evaluation (not timed) on 2 of the `test` demonstrations, not all of them."""
+    from silo.distributed.runtime import load_demo_positions, save_demo_positions
+
+    few = save_demo_positions(tmp / "eval-2.npz", load_demo_positions(test, cfg.task)[:2])
+    return dataclasses.replace(cfg, eval_demos=str(few))
+
+
+def measure(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
+    """The measured figures (the parts and the check runs), before any modelling."""
+    from bench.distributed_speed import demo_files
+
+    train, test, demos = demo_files(tmp)
+    cfg = run_config(args.check_steps, train, test)
     load0 = os.getloadavg()
     print(f"measuring the parts ({args.episodes} actor episodes) ...", flush=True)
     m = measure_parts(cfg, tmp, args.episodes, args.clients, args.copies)
     print(json.dumps(m, indent=2, default=float), flush=True)
-    # the check runs' final evaluation (not timed) on 2 test demonstrations instead of all of them
-    few = save_demo_positions(tmp / "eval-2.npz", load_demo_positions(test, cfg.task)[:2])
-    check_cfg = dataclasses.replace(cfg, eval_demos=str(few))
-    runs = check_runs(check_cfg, tmp, args.check_actors) if args.check_actors else []
+    runs = check_runs(two_eval_demos(cfg, test, tmp), tmp, args.check_actors) if args.check_actors else []
     keys = ("meta_window", "updates_per_episode", "batch_size", "hidden", "torch_threads", "learner_processes")
     return {
         "task": cfg.task,
@@ -641,6 +676,8 @@ def check(parts: Parts, runs: list[dict[str, Any]], cpus: int, updates_per_episo
     """Each check run against the model with the cores it could have had."""
     out = []
     for got in runs:
+        if "errors" in got:  # a run that did not start (see `check_runs`)
+            continue
         n = got["actors"]
         ratio = run_updates_per_step(got["learner_env_steps"], updates_per_episode, warmup, parts.steps_per_episode)
         run_parts = dataclasses.replace(parts, updates_per_step=ratio)
@@ -715,6 +752,7 @@ def model(raw: dict[str, Any]) -> dict[str, Any]:
             part: crossover(parts, part, without=("learner",)) for part in ("redis", "network")
         },
         "gpu_learner": "not measured: no GPU machine was available for this benchmark",
+        "check_failed": [r for r in raw["check_runs"] if "errors" in r],
         "check": check(parts, raw["check_runs"], int(raw["machine"]["cpus"]), spi, cfg.get("check_warmup_episodes", 4)),
     }
 
@@ -780,13 +818,29 @@ def main() -> int:
     p.add_argument("--check-steps", type=int, default=1500, help="env steps of each check run")
     p.add_argument("--check-actors", type=int, nargs="*", default=[1, 2, 4])
     p.add_argument("--out", default=str(ROOT / "bench" / "results"))
+    p.add_argument(
+        "--add-checks", metavar="JSON", help="no measuring of parts: run the --check-actors runs, merge them into JSON"
+    )
     p.add_argument("--remodel", metavar="JSON", help="no measuring: model the measured figures of this result file")
     args = p.parse_args()
-    if args.remodel:
+    if args.add_checks:
+        raw = json.loads(Path(args.add_checks).read_text())
+        tmp = Path(tempfile.mkdtemp(prefix="silo-scaling-"))
+        try:
+            runs = check_runs(check_config(raw, tmp), tmp, args.check_actors)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+        again = {r["actors"] for r in runs}
+        raw["check_runs"] = sorted(
+            [r for r in raw["check_runs"] if r["actors"] not in again] + runs, key=lambda r: int(r["actors"])
+        )
+        raw["machine"]["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
+        res = rounded(model({k: raw[k] for k in RAW_KEYS}))
+    elif args.remodel:
         raw = json.loads(Path(args.remodel).read_text())
         if "check_runs" not in raw:  # a file written before the check runs were kept apart
             raw["check_runs"] = [c["run"] for c in raw.get("check", [])]
-        raw = {k: raw[k] for k in ("task", "demos", "config", "machine", "measured", "check_runs")}
+        raw = {k: raw[k] for k in RAW_KEYS}
         res = rounded(model(raw))
     else:
         tmp = Path(tempfile.mkdtemp(prefix="silo-scaling-"))
