@@ -54,6 +54,7 @@ import json
 import math
 import os
 import platform
+import re
 import shutil
 import statistics
 import subprocess
@@ -752,9 +753,49 @@ def model(raw: dict[str, Any]) -> dict[str, Any]:
             part: crossover(parts, part, without=("learner",)) for part in ("redis", "network")
         },
         "gpu_learner": "not measured: no GPU machine was available for this benchmark",
+        "recorded_runs_check": recorded_check(parts, ROOT / "results/runs/obstacle-push", spi),
         "check_failed": [r for r in raw["check_runs"] if "errors" in r],
         "check": check(parts, raw["check_runs"], int(raw["machine"]["cpus"]), spi, cfg.get("check_warmup_episodes", 4)),
     }
+
+
+def recorded_check(parts: Parts, runs: Path, updates_per_episode: int) -> list[dict[str, Any]]:
+    """The recorded distributed w=7 runs that were not resumed (one learner process's whole run:
+    env steps / wall_s of its last evaluation row) against the model on their hosts' cores, at each
+    run's own gradient steps per env step."""
+    out = []
+    for metrics in sorted(runs.glob("learned-w7-*-dist*/metrics.csv")):
+        info = json.loads((metrics.parent / "info.json").read_text())
+        actors = re.search(r"-dist(\d+)", metrics.parent.name)
+        cores = re.match(r"(\d+)-core", str(info.get("machine", "")))
+        if info.get("resumed_from") or actors is None or cores is None:
+            continue
+        with metrics.open() as f:  # the "final" row comes from the process of the final evaluation
+            rows = [r for r in csv.DictReader(f) if r.get("source") != "final"]
+        if not rows:
+            continue
+        last = rows[-1]
+        steps, wall, updates = int(last["env_steps"]), float(last["wall_s"]), int(last["updates"])
+        ratio = updates / steps
+        p = predict(
+            dataclasses.replace(parts, updates_per_step=ratio, steps_per_episode=updates_per_episode / ratio),
+            int(actors.group(1)),
+            float(cores.group(1)),
+        )
+        out.append(
+            {
+                "run": metrics.parent.name,
+                "machine": info["machine"],
+                "actors": int(actors.group(1)),
+                "env_steps": steps,
+                "env_steps_per_s": steps / wall,
+                "updates_per_env_step": ratio,
+                "predicted_env_steps_per_s": p["env_steps_per_s"],
+                "predicted_bottleneck": p["bottleneck"],
+                "measured_over_predicted": steps / wall / p["env_steps_per_s"],
+            }
+        )
+    return out
 
 
 def recorded_ratio(runs: Path) -> float | None:

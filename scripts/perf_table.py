@@ -414,6 +414,22 @@ def scaling_notes(d: dict[str, Any]) -> list[str]:
             f"{c['used_cores']:.2f}: {c['used_predicted_env_steps_per_s']:.1f}, "
             f"{c['used_measured_over_predicted']:.2f} |"
         )
+    for f in d.get("check_failed", []):
+        out.append(f"| {f['actors']} | did not start: {'; '.join(f['errors'])} | | | |")
+    out += [
+        "",
+        "The recorded distributed runs that were not resumed (one learner process's whole run, an evaluator",
+        "beside it; other hosts and earlier code), predicted at each run's gradient steps per env step on its",
+        "host's cores:",
+        "",
+        "| run | host | env steps/s | gradient steps per env step | predicted (bottleneck) | measured / predicted |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in d["recorded_runs_check"]:
+        out.append(
+            f"| {r['run']} | {r['machine']} | {r['env_steps_per_s']:.1f} | {r['updates_per_env_step']:.3f} | "
+            f"{r['predicted_env_steps_per_s']:.1f} ({r['predicted_bottleneck']}) | {r['measured_over_predicted']:.2f} |"
+        )
     return out
 
 

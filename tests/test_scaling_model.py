@@ -13,6 +13,7 @@ import pytest
 
 from bench.scaling_model import (
     Parts,
+    check,
     crossover,
     predict,
     run_updates_per_step,
@@ -108,3 +109,24 @@ def test_steps_to_success_from_recorded_runs(tmp_path: Path) -> None:
         "not_reached": ["learned w=5 seed 0"],
     }
     assert math.isfinite(predict(PARTS, 8)["env_steps_per_s"])
+
+
+def test_check_rows_use_the_cores_each_run_could_have() -> None:
+    run = {
+        "actors": 2,
+        "learner_env_steps": 1500,
+        "learner_env_steps_per_s": 20.0,
+        "available_cores_before": 0.5,
+        "cores_used": 0.8,
+    }
+    rows = check(PARTS, [run, {"actors": 4, "errors": ["Exception: timed out"]}], 2, 50, 4)
+    assert len(rows) == 1  # the run that did not start is left out
+    row = rows[0]
+    ratio = 50 * 27 / 1500
+    demand = 0.02 + ratio * 0.004 + 0.05 / 50 + 0.01 / 50
+    assert row["machine_cores"] == 2 and row["probe_cores"] == 0.5 and row["used_cores"] == 0.8
+    assert row["used_predicted_env_steps_per_s"] == pytest.approx(0.8 / demand)
+    assert row["used_measured_over_predicted"] == pytest.approx(20.0 / (0.8 / demand))
+    # 2 cores: 2 / demand = 80.6 steps/s, under the 2 actors' 100 and the learner's 217
+    assert row["machine_bottleneck"] == "shared cores"
+    assert row["machine_predicted_env_steps_per_s"] == pytest.approx(2 / demand)
