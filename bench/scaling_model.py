@@ -558,7 +558,7 @@ def check_runs(cfg: Any, tmp: Path, actors: list[int]) -> list[dict[str, Any]]:
                 print(f"check with {n} actor(s) failed: {errors[-1]}", flush=True)
                 time.sleep(10)
         else:
-            out.append({"actors": n, "errors": errors})
+            out.append({"actors": n, "errors": errors, "available_cores_before": cores})
             continue
         wall = time.perf_counter() - t
         got["failed_attempts"] = errors

@@ -329,8 +329,9 @@ def scaling_notes(d: dict[str, Any]) -> list[str]:
     out = [
         "`python bench/scaling_model.py` measures the parts of the distributed runner in CPU seconds on this",
         f"host ({load['cpus']} cores; load average {load['load_average_start']} at the start, "
-        f"{load['load_average_end']} at the end, the benchmark at niceness {load['niceness']}) and predicts "
-        "env steps/s for N actors and one learner as the smallest of the limits below.",
+        f"{load['load_average_end']} at the end,",
+        f"the benchmark at niceness {load['niceness']}) and predicts env steps/s for N actors and one learner as the",
+        "smallest of the limits below.",
         "",
         "| part | measured |",
         "|---|---|",
@@ -380,18 +381,18 @@ def scaling_notes(d: dict[str, Any]) -> list[str]:
     out += [
         "| GPU learner | not measured | | | |",
         "",
-        f"Hours: {t['env_steps']:,} env steps (the median over the recorded {', '.join(t['from'])} runs of the",
-        f"env steps at which each first reached {t['success']:.2f} success; a warm-started run counts the run it",
-        f"started from; not reached: {', '.join(t['not_reached']) or 'none'}) over the rate predicted at the",
-        f"recorded runs' {rr['recorded_run_updates_per_env_step']} gradient steps per env step (episodes end early",
-        "once the policy succeeds, so a run's gradient steps per env step exceed one fresh episode's).",
+        f"Hours: {t['env_steps']:,} env steps (the median over the recorded {', '.join(t['from'])} runs",
+        f"of the env steps at which each first reached {t['success']:.2f} success; a warm-started run counts the run",
+        f"it started from; not reached: {', '.join(t['not_reached']) or 'none'}) over the rate predicted",
+        f"at the recorded runs' {rr['recorded_run_updates_per_env_step']} gradient steps per env step (episodes end",
+        "early once the policy succeeds, so a run's gradient steps per env step exceed one fresh episode's).",
         "",
         f"Where each part saturates (own cores): the learner at {reach('learner')}; Redis at {reach('redis')};",
         f"the network at {reach('network')}. So one learner is the bottleneck from "
-        f"{d['crossovers']['learner']} actor(s) on: more actors add nothing until the learner is faster (a GPU,",
-        "`--learner-processes 2`, a faster core) or split; Redis becomes the bottleneck next, from "
-        f"{d['crossovers_if_the_learner_kept_up']['redis']} actors if the learner kept up. GPU learner: "
-        f"{d['gpu_learner']}.",
+        f"{d['crossovers']['learner']} actors on:",
+        "more actors add nothing until the learner is faster (a GPU, `--learner-processes 2`, a faster core) or",
+        f"split; Redis becomes the bottleneck next, from {d['crossovers_if_the_learner_kept_up']['redis']} actors if "
+        f"the learner kept up. GPU learner: {d['gpu_learner']}.",
         "",
         "Check on this machine: `services.train.run_distributed` (local Ray, redis-server, learner process) for "
         f"{'/'.join(str(n) for n in sorted({c['run']['learner_env_steps'] for c in d['check']}))}",
@@ -415,7 +416,9 @@ def scaling_notes(d: dict[str, Any]) -> list[str]:
             f"{c['used_measured_over_predicted']:.2f} |"
         )
     for f in d.get("check_failed", []):
-        out.append(f"| {f['actors']} | did not start: {'; '.join(f['errors'])} | | | |")
+        timed_out = all("timed out during startup" in e for e in f["errors"])
+        why = "Ray's node start, which gives up after 30 s, timed out" if timed_out else f["errors"][-1]
+        out.append(f"| {f['actors']} | did not start ({len(f['errors'])} tries): {why} | | | |")
     out += [
         "",
         "The recorded distributed runs that were not resumed (one learner process's whole run, an evaluator",
@@ -430,6 +433,19 @@ def scaling_notes(d: dict[str, Any]) -> list[str]:
             f"| {r['run']} | {r['machine']} | {r['env_steps_per_s']:.1f} | {r['updates_per_env_step']:.3f} | "
             f"{r['predicted_env_steps_per_s']:.1f} ({r['predicted_bottleneck']}) | {r['measured_over_predicted']:.2f} |"
         )
+    here = [c["used_measured_over_predicted"] for c in d["check"]]
+    there = [r["measured_over_predicted"] for r in d["recorded_runs_check"]]
+    if here and there:
+        out += [
+            "",
+            f"Measured / predicted: {min(here):.2f}-{max(here):.2f} for the runs here (with the cores each got; Ray's",
+            "and the learner's start-up are in those cores but not in the learner's rate), "
+            f"{min(there):.2f}-{max(there):.2f} for the",
+            "recorded runs: the CPU seconds per part were measured on a host whose cores were shared with other",
+            "work, which makes each part cost more than on the recorded runs' hosts, so the predictions above",
+            "are conservative for an unloaded core by about that factor (a factor common to every CPU part",
+            "leaves the bottlenecks where they are).",
+        ]
     return out
 
 
