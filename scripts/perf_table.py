@@ -418,7 +418,8 @@ def scaling_notes(d: dict[str, Any]) -> list[str]:
     for f in d.get("check_failed", []):
         timed_out = all("timed out during startup" in e for e in f["errors"])
         why = "Ray's node start, which gives up after 30 s, timed out" if timed_out else f["errors"][-1]
-        out.append(f"| {f['actors']} | did not start ({len(f['errors'])} tries): {why} | | | |")
+        probe = f" | {f['available_cores_before']} cores before it |" if "available_cores_before" in f else " | |"
+        out.append(f"| {f['actors']} | did not start ({len(f['errors'])} tries): {why} |{probe} |")
     out += [
         "",
         "The recorded distributed runs that were not resumed (one learner process's whole run, an evaluator",
