@@ -195,6 +195,27 @@ def actor_memory(d: dict[str, Any]) -> list[Row]:
     ]
 
 
+def scaling_model(d: dict[str, Any]) -> list[Row]:
+    by_n = {p["actors"]: p for p in d["predictions"]}
+    figure = "; ".join(
+        f"{n} actors {by_n[n]['env_steps_per_s']:.0f} env steps/s ({by_n[n]['bottleneck']})" for n in (8, 32, 128)
+    )
+    checks = d["check"]
+    base = (
+        "; ".join(f"{c['actors']} actor(s) {c['measured_env_steps_per_s']:.1f} env steps/s" for c in checks)
+        + " measured here"
+        if checks
+        else "no check runs"
+    )
+    ratio = (
+        ", ".join(f"{c['used_measured_over_predicted']:.2f}" for c in checks)
+        + " (measured / predicted with the cores each run got)"
+        if checks
+        else "-"
+    )
+    return [(f"scaling model ({d['task']}, one learner, N actors; predicted)", figure, base, ratio, "-")]
+
+
 BENCHES: dict[str, Callable[[dict[str, Any]], list[Row]]] = {
     "env_speed": env_speed,
     "learner_speed": learner_speed,
@@ -204,6 +225,7 @@ BENCHES: dict[str, Callable[[dict[str, Any]], list[Row]]] = {
     "replay_insert": replay_insert,
     "distributed_speed": distributed_speed,
     "actor_memory": actor_memory,
+    "scaling_model": scaling_model,
 }
 """Each benchmark in `make bench` order: the rows its `bench/results/<name>.json` gives."""
 
@@ -260,6 +282,9 @@ def render(results: Path) -> str:
     learner = results / "learner_speed.json"
     if learner.is_file():
         out += ["", "## Why the learner ratio needs a second process", ""] + notes(json.loads(learner.read_text()))
+    scaling = results / "scaling_model.json"
+    if scaling.is_file():
+        out += ["", "## Scaling beyond this machine", ""] + scaling_notes(json.loads(scaling.read_text()))
     return "\n".join(out) + "\n"
 
 
@@ -288,6 +313,140 @@ def actor_memory_notes(d: dict[str, Any]) -> list[str]:
         "1.25 GB of address space, partly touched), torch's and robosuite's libraries (their file pages are",
         "shared between actors: see PSS) and Ray's worker.",
     ]
+    return out
+
+
+def _ms(x: float) -> str:
+    return f"{x * 1e3:.2f}"
+
+
+def scaling_notes(d: dict[str, Any]) -> list[str]:
+    """`bench/scaling_model.py`: the measured parts, the predicted rates and the check on this machine."""
+    m, p, t = d["measured"], d["parts"], d["success_target"]
+    a, lrn, rb, ri, w = m["actor"], m["learner"], m["redis_bytes_per_episode"], m["redis_insert"], m["weights"]
+    rr = d["replay_ratio"]
+    load = d["machine"]
+    out = [
+        "`python bench/scaling_model.py` measures the parts of the distributed runner in CPU seconds on this",
+        f"host ({load['cpus']} cores; load average {load['load_average_start']} at the start, "
+        f"{load['load_average_end']} at the end,",
+        f"the benchmark at niceness {load['niceness']}) and predicts env steps/s for N actors and one learner as the",
+        "smallest of the limits below.",
+        "",
+        "| part | measured |",
+        "|---|---|",
+        f"| actor, per env step (RolloutWorker: Algorithm 1, insert, a weight fetch per episode) | "
+        f"{_ms(a['cpu_s_per_step'])} ms CPU: env {_ms(a['env_cpu_s_per_step'])}, policy inference "
+        f"{_ms(a['policy_cpu_s_per_step'])}, the rest {_ms(a['rest_cpu_s_per_step'])} |",
+        f"| learner, per gradient step (sample + HER + SAC + meta double DQN, chunks of {lrn['update_chunk']}) | "
+        f"{_ms(lrn['cpu_s_per_update'])} ms CPU |",
+        "| learner, per consumed episode (mirror, publish, one fetch served) | "
+        f"{_ms(lrn['cpu_s_per_episode'])} ms CPU: "
+        f"mirror {_ms(lrn['mirror_cpu_s_per_episode'])}, publish {_ms(lrn['publish_cpu_s'])}, fetch "
+        f"{_ms(lrn['weight_fetch_cpu_s_both_sides'])} |",
+        f"| replay ratio | {rr['updates_per_episode']} gradient steps per {rr['steps_per_episode']:.0f}-step episode = "
+        f"{rr['updates_per_env_step']:.3g} per env step (the longest recorded w=7 run: "
+        f"{rr['recorded_run_updates_per_env_step']}) |",
+        f"| Redis, per episode | {rb['encoded_fields']:.0f} B encoded fields, `used_memory` "
+        f"+{rb['used_memory_growth']:.0f} B, AOF +{rb['aof_growth']:.0f} B; "
+        f"redis-server CPU {_ms(ri['cpu_s_per_insert'])} ms per insert, {_ms(ri['cpu_s_per_mirrored_episode'])} ms "
+        "per mirrored episode |",
+        f"| Redis inserts, `appendfsync always` | {ri['one_client_episodes_per_s']:.0f} episodes/s (1 client), "
+        f"{ri['clients_episodes_per_s']:.0f}/s ({ri['clients']} clients in threads) |",
+        f"| weight fetch | {w['grpc_message_bytes']} B message ({w['safetensors_bytes']} B safetensors, "
+        f"{w['tensors']} tensors); {_ms(lrn['weight_fetch_wall_s_loopback'])} ms over loopback |",
+        "",
+        "Limits (env steps/s): actors N / actor CPU per step; learner 1 / (updates per step x update CPU + "
+        "episode CPU / steps per episode) = "
+        f"{1 / p['learner_cpu_s_per_step']:.1f}; Redis steps per episode x the lower of 1 / its CPU per episode "
+        f"and its measured insert rate; network {p['link_bytes_per_s'] * 8 / 1e9:.0f} Gbit/s / "
+        f"{p['link_bytes_per_step']:.0f} B per env step (a weight fetch per episode, each episode sent twice). "
+        "Assumed: " + "; ".join(d["assumptions"]) + ".",
+        "",
+        f"| actors | env steps/s | bottleneck | hours to {t['success']:.2f} on {d['task']} | "
+        "if the learner kept up: env steps/s (bottleneck) |",
+        "|---|---|---|---|---|",
+    ]
+    for row in d["predictions"]:
+        alone = row["if_the_learner_kept_up"]
+        out.append(
+            f"| {row['actors']} | {row['env_steps_per_s']:.1f} | {row['bottleneck']} | {row['hours_to_target']:.1f} | "
+            f"{alone['env_steps_per_s']:.0f} ({alone['bottleneck']}) |"
+        )
+    sat = d["saturation"]
+
+    def reach(part: str) -> str:
+        return f"{sat[part]['env_steps_per_s']:,.0f} env steps/s, reached by {sat[part]['actors_to_reach']:,} actors"
+
+    out += [
+        "| GPU learner | not measured | | | |",
+        "",
+        f"Hours: {t['env_steps']:,} env steps (the median over the recorded {', '.join(t['from'])} runs",
+        f"of the env steps at which each first reached {t['success']:.2f} success; a warm-started run counts the run",
+        f"it started from; not reached: {', '.join(t['not_reached']) or 'none'}) over the rate predicted",
+        f"at the recorded runs' {rr['recorded_run_updates_per_env_step']} gradient steps per env step (episodes end",
+        "early once the policy succeeds, so a run's gradient steps per env step exceed one fresh episode's).",
+        "",
+        f"Where each part saturates (own cores): the learner at {reach('learner')}; Redis at {reach('redis')};",
+        f"the network at {reach('network')}. So one learner is the bottleneck from "
+        f"{d['crossovers']['learner']} actors on:",
+        "more actors add nothing until the learner is faster (a GPU, `--learner-processes 2`, a faster core) or",
+        f"split; Redis becomes the bottleneck next, from {d['crossovers_if_the_learner_kept_up']['redis']} actors if "
+        f"the learner kept up. GPU learner: {d['gpu_learner']}.",
+        "",
+        "Check on this machine: `services.train.run_distributed` (local Ray, redis-server, learner process) for "
+        f"{'/'.join(str(n) for n in sorted({c['run']['learner_env_steps'] for c in d['check']}))}",
+        "env steps each, measured from the learner's first episode to the end of training (`learner_summary.json`),",
+        "predicted with C = min(N + 1, cores) cores shared by the actors, the learner and Redis, where cores is:",
+        "this machine's count; what two nice-19 spinning processes got right before the run (the host ran other",
+        "work); what the run's process tree (Ray, Redis, learner, actors) got per wall second over the whole run",
+        "(start-up and final evaluation included):",
+        "",
+        "| actors | measured env steps/s | machine cores: predicted (bottleneck), measured / predicted | "
+        "probe cores: predicted, ratio | cores the run got: predicted, ratio |",
+        "|---|---|---|---|---|",
+    ]
+    for c in d["check"]:
+        out.append(
+            f"| {c['actors']} | {c['measured_env_steps_per_s']:.1f} | {c['machine_cores']}: "
+            f"{c['machine_predicted_env_steps_per_s']:.1f} ({c['machine_bottleneck']}), "
+            f"{c['machine_measured_over_predicted']:.2f} | {c['probe_cores']}: "
+            f"{c['probe_predicted_env_steps_per_s']:.1f}, {c['probe_measured_over_predicted']:.2f} | "
+            f"{c['used_cores']:.2f}: {c['used_predicted_env_steps_per_s']:.1f}, "
+            f"{c['used_measured_over_predicted']:.2f} |"
+        )
+    for f in d.get("check_failed", []):
+        timed_out = all("timed out during startup" in e for e in f["errors"])
+        why = "Ray's node start, which gives up after 30 s, timed out" if timed_out else f["errors"][-1]
+        probe = f" | {f['available_cores_before']} cores before it |" if "available_cores_before" in f else " | |"
+        out.append(f"| {f['actors']} | did not start ({len(f['errors'])} tries): {why} |{probe} |")
+    out += [
+        "",
+        "The recorded distributed runs that were not resumed (one learner process's whole run, an evaluator",
+        "beside it; other hosts and earlier code), predicted at each run's gradient steps per env step on its",
+        "host's cores:",
+        "",
+        "| run | host | env steps/s | gradient steps per env step | predicted (bottleneck) | measured / predicted |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in d["recorded_runs_check"]:
+        out.append(
+            f"| {r['run']} | {r['machine']} | {r['env_steps_per_s']:.1f} | {r['updates_per_env_step']:.3f} | "
+            f"{r['predicted_env_steps_per_s']:.1f} ({r['predicted_bottleneck']}) | {r['measured_over_predicted']:.2f} |"
+        )
+    here = [c["used_measured_over_predicted"] for c in d["check"]]
+    there = [r["measured_over_predicted"] for r in d["recorded_runs_check"]]
+    if here and there:
+        out += [
+            "",
+            f"Measured / predicted: {min(here):.2f}-{max(here):.2f} for the runs here (with the cores each got; Ray's",
+            "and the learner's start-up are in those cores but not in the learner's rate), "
+            f"{min(there):.2f}-{max(there):.2f} for the",
+            "recorded runs: the CPU seconds per part were measured on a host whose cores were shared with other",
+            "work, which makes each part cost more than on the recorded runs' hosts, so the predictions above",
+            "are conservative for an unloaded core by about that factor (a factor common to every CPU part",
+            "leaves the bottlenecks where they are).",
+        ]
     return out
 
 
