@@ -83,6 +83,7 @@ bench: setup
 	$(BIN)/python bench/replay_insert.py
 	$(BIN)/python bench/distributed_speed.py
 	$(BIN)/python bench/actor_memory.py
+	$(BIN)/python bench/scaling_model.py
 
 # The generated docs: docs/runs.md (results/**/info.json), docs/performance.md (bench/results),
 # Table 1 in docs/results.md (results/runs). `make bench` refreshes bench/results first.
