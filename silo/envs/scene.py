@@ -2,8 +2,8 @@
 
 `TableScene` is a `ManipulationEnv` holding one block on a table, optionally a fixed obstacle,
 and any one robosuite robot (a Sawyer learner, or a Baxter demonstrator). It knows nothing of
-goals or sub-goals: the Gymnasium tasks in `silo.envs.tasks` and the demonstrators in
-`silo.demos.baxter` drive it through `step` with the robot's controller action.
+goals or sub-goals: the Gymnasium tasks in `silo.envs.tasks` drive it through `advance`, the
+demonstrators in `silo.demos.baxter` through robosuite's `step`, with the robot's controller action.
 
 All positions are world metres. The table top is at `TABLE_TOP_Z`; the table centre is at
 (0, 0). +x points away from the robot base ("ahead"), +y to the robot's left.
@@ -20,6 +20,7 @@ import numpy as np
 
 import silo._robosuite  # noqa: F401  (first: it silences robosuite's import-time notices)
 from silo.arrays import FloatArray
+from silo.envs.lean_step import LeanStep
 
 # isort: split
 from robosuite.controllers import load_composite_controller_config
@@ -128,6 +129,10 @@ class TableScene(ManipulationEnv):  # type: ignore[misc]  # robosuite ships no t
             **kwargs,
         )
         self.deterministic_reset = False
+        self.lean_step = LeanStep.supports(self)
+        """Whether `advance` runs `silo.envs.lean_step.LeanStep` (the same physics, none of
+        robosuite's observation bookkeeping) rather than robosuite's `step`; on wherever supported."""
+        self._lean: LeanStep | None = None
 
     # -- robosuite hooks -------------------------------------------------------------------
     def reward(self, action: Any = None) -> float:
@@ -209,8 +214,23 @@ class TableScene(ManipulationEnv):  # type: ignore[misc]  # robosuite ships no t
     def _reset_internal(self) -> None:
         super()._reset_internal()
         self.sim.data.set_joint_qpos(self.block.joints[0], self._block_init)
+        self._lean = None  # robosuite has built new controllers: `advance` binds to them anew
 
     # -- API used by tasks and demonstrators ---------------------------------------------------
+    def advance(self, action: FloatArray) -> None:
+        """One control step with the robot's controller `action`; returns nothing.
+
+        The MuJoCo state afterwards is bit for bit what robosuite's `step(action)` leaves. With
+        `lean_step` on it skips robosuite's observables and observation dict, which are then
+        stale: read the simulation (as `block_pose` does), not `_get_observations()`.
+        """
+        if not self.lean_step:
+            self.step(action)
+            return
+        if self._lean is None:
+            self._lean = LeanStep(self)
+        self._lean.step(action)
+
     def set_block_init(self, xyz: FloatArray) -> None:
         """Set where the block is placed (upright) by the next `reset`."""
         self._block_init = np.concatenate([np.asarray(xyz, dtype=float), [1.0, 0.0, 0.0, 0.0]])

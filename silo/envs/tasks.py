@@ -159,7 +159,7 @@ class _SawyerTask(gym.Env[FloatArray, FloatArray]):
         if not np.all(np.isfinite(action)):
             raise ValueError(f"{self.task_id}: action has non-finite values: {action}")
         move, grip = self._move(np.clip(action, -1.0, 1.0))
-        self.scene.step(self._controller_action(move, grip))
+        self.scene.advance(self._controller_action(move, grip))
         self._steps += 1
         obs = self._observe()
         terminated = self._terminated(obs)

@@ -1,0 +1,202 @@
+"""One robosuite control step without the bookkeeping SILO's tasks never read.
+
+robosuite's `MujocoEnv.step` runs, for each of its physics substeps (25 at 20 Hz), `sim.step1()`,
+`_pre_action` (the robot's composite controller writes `data.ctrl`), `sim.step2()` and an update of
+every observable; then it builds the observation dict. `LeanStep.step` runs the same MuJoCo calls
+and the same controller code in the same order, so the MuJoCo state after each step is bit for
+bit the stock one (`tests/test_env_lean_step.py` checks qpos, qvel, act, ctrl, ...), and leaves out:
+
+* the observables' per-substep updates and the observation dict: their sensors only read the
+  simulation, and SILO's tasks read the simulation themselves (`silo.envs.tasks._observe`), so
+  after `LeanStep.step` robosuite's observation caches are stale (`_get_observations(force_update
+  =True)` refreshes them);
+* the robot's proprioception history (`recent_qpos`, `recent_ee_pose`, ... pushed once per
+  control step), which only observables and robosuite's Wipe reward read;
+* recomputing `robot.action_dim` (three concatenations of the controllers' limits per substep):
+  it is read once per reset, when `LeanStep` is built;
+* the second, identical `update_state` of the composite controller per substep (the arm's base
+  frame, read twice from the same simulation data), and the site-name look-ups and the four
+  separate Jacobian calls of `Controller.update` for the OSC arm: `_update_osc` fills the same
+  fields from one `mj_jacSite` call and marks the controller updated, so robosuite's
+  `run_controller` then skips its own update and computes the torques with its own code.
+
+`done`, `timestep` and `cur_time` are kept as robosuite keeps them. A `LeanStep` holds the
+controllers of one reset (robosuite builds new ones on every reset): `TableScene` builds it anew
+after each. Only a fixed-base robot under robosuite's BASIC composite controller, OSC arms with
+one reference site, and lite physics (robosuite's default for manipulation) are supported;
+`LeanStep.supports` says whether a scene qualifies.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from silo.arrays import FloatArray
+
+# isort: split
+from robosuite.controllers.composite.composite_controller import CompositeController
+from robosuite.controllers.parts.arm.osc import OperationalSpaceController
+from robosuite.robots.fixed_base_robot import FixedBaseRobot
+
+
+class _Part:
+    """One part controller of a robot and where its output goes (actuator indexes, ctrl range)."""
+
+    def __init__(self, name: str, controller: Any, actuators: list[int], ctrlrange: FloatArray) -> None:
+        self.name = name
+        self.controller = controller
+        self.actuators = np.asarray(actuators, dtype=np.intp)
+        self.low = np.array(ctrlrange[actuators, 0])
+        self.high = np.array(ctrlrange[actuators, 1])
+        self.osc_site = -1
+        if type(controller) is OperationalSpaceController:
+            self.osc_site = int(controller.sim.model.site_name2id(controller.ref_name))
+            self.qvel_index = controller.qvel_index
+            self.qpos_index = controller.qpos_index
+
+
+class _Robot:
+    """One robot's controllers, action size and the arms' base-frame sites, fixed for one reset."""
+
+    def __init__(self, robot: Any) -> None:
+        self.robot = robot
+        self.composite = robot.composite_controller
+        self.action_dim = int(robot.action_dim)
+        model = robot.sim.model
+        ctrlrange = np.asarray(model.actuator_ctrlrange)
+        self.parts = [
+            _Part(name, controller, list(robot._ref_actuators_indexes_dict[name]), ctrlrange)
+            for name, controller in self.composite.part_controllers.items()
+        ]
+        self.arm_bases = [
+            (self.composite.part_controllers[arm], model.site_name2id(_base_site(self.composite, arm)))
+            for arm in self.composite.arms
+        ]
+
+
+def _base_site(composite: Any, arm: str) -> str:
+    """The site `CompositeController.get_controller_base_pose` reads an arm's origin from."""
+    controller = composite.part_controllers[arm]
+    return f"{controller.naming_prefix}{controller.part_name}_center"
+
+
+class LeanStep:
+    """Runs control steps of one robosuite `ManipulationEnv` (see the module docstring).
+
+    Build it after `env.reset()`; it is valid until the next reset.
+    """
+
+    def __init__(self, env: Any) -> None:
+        reason = self.unsupported(env)
+        if reason:
+            raise ValueError(f"LeanStep: {reason}")
+        self.env = env
+        self.sim = env.sim
+        self.model = env.sim.model._model
+        self.data = env.sim.data._data
+        self.substeps = int(env.control_timestep / env.model_timestep)
+        self.robots = [_Robot(robot) for robot in env.robots]
+
+    @staticmethod
+    def unsupported(env: Any) -> str:
+        """Why `env` cannot be stepped by `LeanStep` ("" if it can)."""
+        if not env.lite_physics:
+            return "needs lite_physics (robosuite's step1/step2 substeps)"
+        if env.has_renderer or env.viewer is not None:
+            return "an on-screen renderer needs robosuite's own step"
+        for robot in env.robots:
+            if not isinstance(robot, FixedBaseRobot):
+                return f"robot {robot.name} is not a fixed-base robot"
+            if type(robot.composite_controller) is not CompositeController:
+                return f"composite controller {type(robot.composite_controller).__name__} is not BASIC"
+            for controller in robot.composite_controller.part_controllers.values():
+                if type(controller) is OperationalSpaceController:
+                    if controller.num_ref_sites != 1:
+                        return "an OSC controller with several reference sites"
+                    if not controller.lite_physics:
+                        return "an OSC controller that calls sim.forward in its update"
+        return ""
+
+    @classmethod
+    def supports(cls, env: Any) -> bool:
+        return not cls.unsupported(env)
+
+    def step(self, action: FloatArray) -> None:
+        """One control step with `action` (the robots' concatenated controller actions).
+
+        Raises what robosuite's `step` raises: ValueError after the episode is done, and the
+        AssertionError of `_pre_action` for an action of the wrong length (here before the
+        simulation is touched; robosuite raises it after the first substep's `step1`).
+        """
+        env = self.env
+        if env.done:
+            raise ValueError("executing action in terminated episode")
+        if len(action) != env.action_dim:
+            raise AssertionError(
+                f"environment got invalid action dimension -- expected {env.action_dim}, got {len(action)}"
+            )
+        env.timestep += 1
+        model, data = self.model, self.data
+        policy_step = True
+        for _ in range(self.substeps):
+            mujoco.mj_step1(model, data)
+            self._control(action, policy_step)
+            mujoco.mj_step2(model, data)
+            policy_step = False
+        env.cur_time += env.control_timestep
+        env._post_action(action)
+
+    def _control(self, action: FloatArray, policy_step: bool) -> None:
+        """`RobotEnv._pre_action` and `FixedBaseRobot.control`, less the proprioception history."""
+        cutoff = 0
+        for r in self.robots:
+            robot_action = action[cutoff : cutoff + r.action_dim]
+            cutoff += r.action_dim
+            if len(robot_action) != r.action_dim:
+                raise AssertionError(
+                    f"environment got invalid action dimension -- expected {r.action_dim}, got {len(robot_action)}"
+                )
+            self._update_origins(r)
+            for part in r.parts:
+                if part.osc_site >= 0 and part.controller.new_update:
+                    self._update_osc(part)
+            if policy_step:
+                r.composite.set_goal(robot_action)
+            enabled = r.robot._enabled_parts
+            applied = [(part, part.controller.run_controller()) for part in r.parts if enabled.get(part.name, False)]
+            ctrl = self.data.ctrl
+            for part, torques in applied:
+                ctrl[part.actuators] = np.clip(torques, part.low, part.high)
+
+    def _update_origins(self, r: _Robot) -> None:
+        """`CompositeController.update_state`: each arm's base frame from its `_center` site."""
+        xpos, xmat = self.data.site_xpos, self.data.site_xmat
+        for controller, site in r.arm_bases:
+            controller.update_origin(np.array(xpos[site]), np.array(xmat[site].reshape([3, 3])))
+
+    def _update_osc(self, part: _Part) -> None:
+        """`Controller.update` (lite physics, one reference site) with one Jacobian call.
+
+        Fills the fields robosuite's update fills, with the same operations on the same values,
+        then clears `new_update` so that the controller's own `update` does nothing until its
+        `run_controller` has run.
+        """
+        c, data = part.controller, self.data
+        jacp, jacr = np.zeros((3, self.model.nv)), np.zeros((3, self.model.nv))
+        mujoco.mj_jacSite(self.model, data, jacp, jacr, part.osc_site)
+        c.ref_pos[:] = np.array(data.site_xpos[part.osc_site])
+        c.ref_ori_mat[:, :] = np.array(data.site_xmat[part.osc_site].reshape([3, 3]))
+        c.ref_pos_vel[:] = np.dot(jacp, data.qvel)
+        c.ref_ori_vel[:] = np.dot(jacr, data.qvel)
+        c.J_pos[:, :] = jacp[:, part.qvel_index]
+        c.J_ori[:, :] = jacr[:, part.qvel_index]
+        c.J_full[:, :] = np.vstack([c.J_pos, c.J_ori])
+        c.joint_pos = np.array(data.qpos[part.qpos_index])
+        c.joint_vel = np.array(data.qvel[part.qvel_index])
+        mass = np.ndarray(shape=(self.model.nv, self.model.nv), dtype=np.float64, order="C")
+        mujoco.mj_fullM(self.model, mass, data.qM)
+        c.mass_matrix = mass[part.qvel_index, :][:, part.qvel_index]
+        c.new_update = False
