@@ -54,8 +54,8 @@ class _Part:
         self.osc_site = -1
         if type(controller) is OperationalSpaceController:
             self.osc_site = int(controller.sim.model.site_name2id(controller.ref_name))
-            self.qvel_index = controller.qvel_index
-            self.qpos_index = controller.qpos_index
+            self.qvel_index = np.asarray(controller.qvel_index, dtype=np.intp)
+            self.qpos_index = np.asarray(controller.qpos_index, dtype=np.intp)
 
 
 class _Robot:
