@@ -39,7 +39,9 @@ from silo.arrays import FloatArray
 # isort: split
 from robosuite.controllers.composite.composite_controller import CompositeController
 from robosuite.controllers.parts.arm.osc import OperationalSpaceController
+from robosuite.controllers.parts.gripper.simple_grip import SimpleGripController
 from robosuite.robots.fixed_base_robot import FixedBaseRobot
+from robosuite.utils.control_utils import nullspace_torques, opspace_matrices, orientation_error
 
 
 class _Part:
@@ -52,8 +54,16 @@ class _Part:
         self.low = np.array(ctrlrange[actuators, 0])
         self.high = np.array(ctrlrange[actuators, 1])
         self.osc_site = -1
+        self.grip_scaling: tuple[FloatArray, FloatArray] | None = None
+        if type(controller) is SimpleGripController and controller.interpolator is None:
+            # SimpleGripController.run_controller's bias and weight, from limits fixed at its construction.
+            ctrl_range = np.stack([controller.actuator_min, controller.actuator_max], axis=-1)
+            bias = 0.5 * (ctrl_range[:, 1] + ctrl_range[:, 0])
+            weight = 0.5 * (ctrl_range[:, 1] - ctrl_range[:, 0])
+            self.grip_scaling = bias, weight
         if type(controller) is OperationalSpaceController:
             self.osc_site = int(controller.sim.model.site_name2id(controller.ref_name))
+            self.base_site = int(controller.sim.model.site_name2id(_base_site_of(controller)))
             self.qvel_index = np.asarray(controller.qvel_index, dtype=np.intp)
             self.qpos_index = np.asarray(controller.qpos_index, dtype=np.intp)
 
@@ -79,7 +89,11 @@ class _Robot:
 
 def _base_site(composite: Any, arm: str) -> str:
     """The site `CompositeController.get_controller_base_pose` reads an arm's origin from."""
-    controller = composite.part_controllers[arm]
+    return _base_site_of(composite.part_controllers[arm])
+
+
+def _base_site_of(controller: Any) -> str:
+    """The site at the base of a part controller's arm (its origin, and the velocity OSC subtracts)."""
     return f"{controller.naming_prefix}{controller.part_name}_center"
 
 
@@ -118,6 +132,10 @@ class LeanStep:
                         return "an OSC controller with several reference sites"
                     if not controller.lite_physics:
                         return "an OSC controller that calls sim.forward in its update"
+                    if controller.interpolator_pos is not None or controller.interpolator_ori is not None:
+                        return "an OSC controller with interpolators"
+                    if controller.input_ref_frame not in ("base", "world"):
+                        return f"an OSC controller with input_ref_frame {controller.input_ref_frame!r}"
         return ""
 
     @classmethod
@@ -166,7 +184,7 @@ class LeanStep:
             if policy_step:
                 r.composite.set_goal(robot_action)
             enabled = r.robot._enabled_parts
-            applied = [(part, part.controller.run_controller()) for part in r.parts if enabled.get(part.name, False)]
+            applied = [(part, self._run(part)) for part in r.parts if enabled.get(part.name, False)]
             ctrl = self.data.ctrl
             for part, torques in applied:
                 ctrl[part.actuators] = np.clip(torques, part.low, part.high)
@@ -200,3 +218,62 @@ class LeanStep:
         mujoco.mj_fullM(self.model, mass, data.qM)
         c.mass_matrix = mass[part.qvel_index, :][:, part.qvel_index]
         c.new_update = False
+
+    def _run(self, part: _Part) -> FloatArray:
+        """The part controller's `run_controller`, or its lean equivalent where there is one."""
+        if part.osc_site >= 0:
+            return self._osc_torques(part)
+        if part.grip_scaling is not None:
+            return self._grip_vels(part, *part.grip_scaling)
+        out: FloatArray = part.controller.run_controller()
+        return out
+
+    @staticmethod
+    def _grip_vels(part: _Part, bias: FloatArray, weight: FloatArray) -> FloatArray:
+        """`SimpleGripController.run_controller` (no interpolator), with its bias and weight cached."""
+        c = part.controller
+        if c.goal_qvel is None:
+            c.set_goal(np.zeros(c.control_dim))
+        c.update()
+        desired_qvel = np.array(c.goal_qvel)
+        c.vels = bias + weight * desired_qvel if c.use_action_scaling else desired_qvel
+        c.new_update = True
+        vels: FloatArray = c.vels
+        return vels
+
+    def _osc_torques(self, part: _Part) -> FloatArray:
+        """`OperationalSpaceController.run_controller` without interpolators, after `_update_osc`.
+
+        The same operations in the same order on the same values, robosuite's own compiled
+        `orientation_error`, `opspace_matrices` and `nullspace_torques` included; it differs in
+        looking the base site up by a cached id and reading its two velocities from one
+        `mj_jacSite` call. Sets `torques` and `new_update` as robosuite does.
+        """
+        c, data = part.controller, self.data
+        if c.new_update:
+            self._update_osc(part)
+        if c.input_ref_frame == "base":
+            desired_world_pos = c.origin_pos + np.dot(c.origin_ori, c.goal_pos)
+            desired_world_ori = np.dot(c.origin_ori, c.goal_ori)
+        else:
+            desired_world_pos, desired_world_ori = c.goal_pos, c.goal_ori
+        ori_error = orientation_error(desired_world_ori, c.ref_ori_mat)
+        position_error = desired_world_pos - c.ref_pos
+        jacp, jacr = np.zeros((3, self.model.nv)), np.zeros((3, self.model.nv))
+        mujoco.mj_jacSite(self.model, data, jacp, jacr, part.base_site)
+        vel_pos_error = -(c.ref_pos_vel - np.dot(jacp, data.qvel))
+        desired_force = np.multiply(position_error, c.kp[0:3]) + np.multiply(vel_pos_error, c.kd[0:3])
+        vel_ori_error = -(c.ref_ori_vel - np.dot(jacr, data.qvel))
+        desired_torque = np.multiply(ori_error, c.kp[3:6]) + np.multiply(vel_ori_error, c.kd[3:6])
+        lambda_full, lambda_pos, lambda_ori, nullspace_matrix = opspace_matrices(
+            c.mass_matrix, c.J_full, c.J_pos, c.J_ori
+        )
+        if c.uncoupling:
+            decoupled_wrench = np.concatenate([np.dot(lambda_pos, desired_force), np.dot(lambda_ori, desired_torque)])
+        else:
+            decoupled_wrench = np.dot(lambda_full, np.concatenate([desired_force, desired_torque]))
+        torques = np.dot(c.J_full.T, decoupled_wrench) + data.qfrc_bias[part.qvel_index]
+        torques += nullspace_torques(c.mass_matrix, nullspace_matrix, c.initial_joint, c.joint_pos, c.joint_vel)
+        c.torques = torques
+        c.new_update = True
+        return torques
