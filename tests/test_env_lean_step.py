@@ -50,8 +50,8 @@ def test_same_state_after_every_step(pair: tuple[_SawyerTask, _SawyerTask]) -> N
     lean, stock = pair
     rng = np.random.default_rng(7)
     for episode in range(EPISODES):
-        obs_l, info_l = lean.reset(seed=100 + episode)
-        obs_s, info_s = stock.reset(seed=100 + episode)
+        obs_l, _ = lean.reset(seed=100 + episode)
+        obs_s, _ = stock.reset(seed=100 + episode)
         assert np.array_equal(obs_l, obs_s) and np.array_equal(_state(lean), _state(stock))
         for t in range(lean.max_episode_steps):
             action = rng.uniform(-1.3, 1.3, size=lean.action_space.shape).astype(np.float32)

@@ -1,30 +1,36 @@
 """One robosuite control step without the bookkeeping SILO's tasks never read.
 
-robosuite's `MujocoEnv.step` runs, for each of its physics substeps (25 at 20 Hz), `sim.step1()`,
-`_pre_action` (the robot's composite controller writes `data.ctrl`), `sim.step2()` and an update of
-every observable; then it builds the observation dict. `LeanStep.step` runs the same MuJoCo calls
-and the same controller code in the same order, so the MuJoCo state after each step is bit for
-bit the stock one (`tests/test_env_lean_step.py` checks qpos, qvel, act, ctrl, ...), and leaves out:
+robosuite's `MujocoEnv.step` runs, for each physics substep (25 at 20 Hz), `sim.step1()`,
+`_pre_action` (the robot's composite controller computes torques and writes `data.ctrl`),
+`sim.step2()` and an update of every observable; then it builds the observation dict.
+`LeanStep.step` makes the same MuJoCo calls in the same order and computes the same controls
+with the same floating-point operations on the same values, so the MuJoCo state after each step
+is bit for bit robosuite's (`tests/test_env_lean_step.py` compares the whole integration state,
+derived positions and the tasks' observations with `np.array_equal`). What it leaves out:
 
-* the observables' per-substep updates and the observation dict: their sensors only read the
-  simulation, and SILO's tasks read the simulation themselves (`silo.envs.tasks._observe`), so
-  after `LeanStep.step` robosuite's observation caches are stale (`_get_observations(force_update
-  =True)` refreshes them);
+* the observables' per-substep updates and the observation dict. Their sensors only read the
+  simulation (no corrupters or delays are configured), and SILO's tasks read the simulation
+  themselves (`silo.envs.tasks._SawyerTask._observe`); after `LeanStep.step` robosuite's
+  observation caches are stale (`_get_observations(force_update=True)` refreshes them);
 * the robot's proprioception history (`recent_qpos`, `recent_ee_pose`, ... pushed once per
   control step), which only observables and robosuite's Wipe reward read;
-* recomputing `robot.action_dim` (three concatenations of the controllers' limits per substep):
-  it is read once per reset, when `LeanStep` is built;
-* the second, identical `update_state` of the composite controller per substep (the arm's base
-  frame, read twice from the same simulation data), and the site-name look-ups and the four
-  separate Jacobian calls of `Controller.update` for the OSC arm: `_update_osc` fills the same
-  fields from one `mj_jacSite` call and marks the controller updated, so robosuite's
-  `run_controller` then skips its own update and computes the torques with its own code.
+* recomputing `robot.action_dim` three times per substep (each a concatenation of the
+  controllers' limits): it is read once, when the `LeanStep` is built;
+* the composite controller's second `update_state` per substep (it reads the arms' base frames
+  again from unchanged simulation data);
+* per-substep name look-ups, the separate Jacobian calls for each velocity and the array copies
+  in the OSC arm controller's update and control law (`_update_osc`, `_osc_torques`: one
+  `mj_jacSite` per site, robosuite's own compiled `opspace_matrices`, `orientation_error` and
+  `nullspace_torques`), and the ctrl-range arithmetic of the simple gripper controller
+  (`_grip_vels`, computed once from limits fixed when the controller is built).
 
-`done`, `timestep` and `cur_time` are kept as robosuite keeps them. A `LeanStep` holds the
-controllers of one reset (robosuite builds new ones on every reset): `TableScene` builds it anew
-after each. Only a fixed-base robot under robosuite's BASIC composite controller, OSC arms with
-one reference site, and lite physics (robosuite's default for manipulation) are supported;
-`LeanStep.supports` says whether a scene qualifies.
+`done`, `timestep` and `cur_time` are kept as robosuite keeps them, and the controllers' state
+(goals, `torques`, `new_update`, ...) is left as robosuite leaves it, so robosuite's `step` can
+take over at any point. A `LeanStep` holds the controllers of one reset (robosuite builds new
+ones on every reset): `TableScene` builds it anew after each. `LeanStep.unsupported` names what
+it cannot run (anything but fixed-base robots under the BASIC composite controller, lite physics,
+OSC arms with one reference site and no interpolators); other part controllers run their own
+`run_controller`.
 """
 
 from __future__ import annotations
@@ -34,6 +40,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
+import silo._robosuite  # noqa: F401  (first: it silences robosuite's import-time notices)
 from silo.arrays import FloatArray
 
 # isort: split
@@ -53,6 +60,8 @@ class _Part:
         self.actuators = np.asarray(actuators, dtype=np.intp)
         self.low = np.array(ctrlrange[actuators, 0])
         self.high = np.array(ctrlrange[actuators, 1])
+        self.qpos_index = np.asarray(controller.qpos_index, dtype=np.intp)
+        self.qvel_index = np.asarray(controller.qvel_index, dtype=np.intp)
         self.osc_site = -1
         self.grip_scaling: tuple[FloatArray, FloatArray] | None = None
         if type(controller) is SimpleGripController and controller.interpolator is None:
@@ -64,8 +73,6 @@ class _Part:
         if type(controller) is OperationalSpaceController:
             self.osc_site = int(controller.sim.model.site_name2id(controller.ref_name))
             self.base_site = int(controller.sim.model.site_name2id(_base_site_of(controller)))
-            self.qvel_index = np.asarray(controller.qvel_index, dtype=np.intp)
-            self.qpos_index = np.asarray(controller.qpos_index, dtype=np.intp)
 
 
 class _Robot:
@@ -111,6 +118,10 @@ class LeanStep:
         self.sim = env.sim
         self.model = env.sim.model._model
         self.data = env.sim.data._data
+        # Views of MjData's arrays (its buffers stay put while it lives), looked up once.
+        d = self.data
+        self._qpos, self._qvel, self._qM, self._qfrc_bias = d.qpos, d.qvel, d.qM, d.qfrc_bias
+        self._site_xpos, self._site_xmat, self._ctrl = d.site_xpos, d.site_xmat, d.ctrl
         self.substeps = int(env.control_timestep / env.model_timestep)
         self.robots = [_Robot(robot) for robot in env.robots]
 
@@ -185,13 +196,13 @@ class LeanStep:
                 r.composite.set_goal(robot_action)
             enabled = r.robot._enabled_parts
             applied = [(part, self._run(part)) for part in r.parts if enabled.get(part.name, False)]
-            ctrl = self.data.ctrl
+            ctrl = self._ctrl
             for part, torques in applied:
                 ctrl[part.actuators] = np.clip(torques, part.low, part.high)
 
     def _update_origins(self, r: _Robot) -> None:
         """`CompositeController.update_state`: each arm's base frame from its `_center` site."""
-        xpos, xmat = self.data.site_xpos, self.data.site_xmat
+        xpos, xmat = self._site_xpos, self._site_xmat
         for controller, site in r.arm_bases:
             controller.update_origin(np.array(xpos[site]), np.array(xmat[site].reshape([3, 3])))
 
@@ -205,17 +216,19 @@ class LeanStep:
         c, data = part.controller, self.data
         jacp, jacr = np.zeros((3, self.model.nv)), np.zeros((3, self.model.nv))
         mujoco.mj_jacSite(self.model, data, jacp, jacr, part.osc_site)
-        c.ref_pos[:] = np.array(data.site_xpos[part.osc_site])
-        c.ref_ori_mat[:, :] = np.array(data.site_xmat[part.osc_site].reshape([3, 3]))
-        c.ref_pos_vel[:] = np.dot(jacp, data.qvel)
-        c.ref_ori_vel[:] = np.dot(jacr, data.qvel)
+        qvel = self._qvel
+        c.ref_pos[:] = np.array(self._site_xpos[part.osc_site])
+        c.ref_ori_mat[:, :] = np.array(self._site_xmat[part.osc_site].reshape([3, 3]))
+        c.ref_pos_vel[:] = np.dot(jacp, qvel)
+        c.ref_ori_vel[:] = np.dot(jacr, qvel)
         c.J_pos[:, :] = jacp[:, part.qvel_index]
         c.J_ori[:, :] = jacr[:, part.qvel_index]
-        c.J_full[:, :] = np.vstack([c.J_pos, c.J_ori])
-        c.joint_pos = np.array(data.qpos[part.qpos_index])
-        c.joint_vel = np.array(data.qvel[part.qvel_index])
-        mass = np.ndarray(shape=(self.model.nv, self.model.nv), dtype=np.float64, order="C")
-        mujoco.mj_fullM(self.model, mass, data.qM)
+        c.J_full[:3] = c.J_pos  # robosuite: J_full[:, :] = np.vstack([J_pos, J_ori])
+        c.J_full[3:] = c.J_ori
+        c.joint_pos = np.array(self._qpos[part.qpos_index])
+        c.joint_vel = np.array(qvel[part.qvel_index])
+        mass: FloatArray = np.ndarray(shape=(self.model.nv, self.model.nv), dtype=np.float64, order="C")
+        mujoco.mj_fullM(self.model, mass, self._qM)
         c.mass_matrix = mass[part.qvel_index, :][:, part.qvel_index]
         c.new_update = False
 
@@ -228,13 +241,15 @@ class LeanStep:
         out: FloatArray = part.controller.run_controller()
         return out
 
-    @staticmethod
-    def _grip_vels(part: _Part, bias: FloatArray, weight: FloatArray) -> FloatArray:
+    def _grip_vels(self, part: _Part, bias: FloatArray, weight: FloatArray) -> FloatArray:
         """`SimpleGripController.run_controller` (no interpolator), with its bias and weight cached."""
         c = part.controller
         if c.goal_qvel is None:
             c.set_goal(np.zeros(c.control_dim))
-        c.update()
+        if c.new_update:  # GripperController.update
+            c.joint_pos = np.array(self._qpos[part.qpos_index])
+            c.joint_vel = np.array(self._qvel[part.qvel_index])
+            c.new_update = False
         desired_qvel = np.array(c.goal_qvel)
         c.vels = bias + weight * desired_qvel if c.use_action_scaling else desired_qvel
         c.new_update = True
@@ -261,9 +276,9 @@ class LeanStep:
         position_error = desired_world_pos - c.ref_pos
         jacp, jacr = np.zeros((3, self.model.nv)), np.zeros((3, self.model.nv))
         mujoco.mj_jacSite(self.model, data, jacp, jacr, part.base_site)
-        vel_pos_error = -(c.ref_pos_vel - np.dot(jacp, data.qvel))
+        vel_pos_error = -(c.ref_pos_vel - np.dot(jacp, self._qvel))
         desired_force = np.multiply(position_error, c.kp[0:3]) + np.multiply(vel_pos_error, c.kd[0:3])
-        vel_ori_error = -(c.ref_ori_vel - np.dot(jacr, data.qvel))
+        vel_ori_error = -(c.ref_ori_vel - np.dot(jacr, self._qvel))
         desired_torque = np.multiply(ori_error, c.kp[3:6]) + np.multiply(vel_ori_error, c.kd[3:6])
         lambda_full, lambda_pos, lambda_ori, nullspace_matrix = opspace_matrices(
             c.mass_matrix, c.J_full, c.J_pos, c.J_ori
@@ -272,7 +287,7 @@ class LeanStep:
             decoupled_wrench = np.concatenate([np.dot(lambda_pos, desired_force), np.dot(lambda_ori, desired_torque)])
         else:
             decoupled_wrench = np.dot(lambda_full, np.concatenate([desired_force, desired_torque]))
-        torques = np.dot(c.J_full.T, decoupled_wrench) + data.qfrc_bias[part.qvel_index]
+        torques: FloatArray = np.dot(c.J_full.T, decoupled_wrench) + self._qfrc_bias[part.qvel_index]
         torques += nullspace_torques(c.mass_matrix, nullspace_matrix, c.initial_joint, c.joint_pos, c.joint_vel)
         c.torques = torques
         c.new_update = True
