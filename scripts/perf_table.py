@@ -27,17 +27,29 @@ Row = tuple[str, str, str, str, str]
 
 def env_speed(d: dict[str, Any]) -> list[Row]:
     lift = d["envs"]["robosuite Lift (Sawyer)"]
-    base = f"robosuite Lift + Sawyer {lift['steps_per_s']} steps/s, reset {lift['reset_ms']} ms"
+    raw = d["envs"].get("raw mj_step (Obstacle push model)")
     rows = []
     for name, label in (("ObstaclePushEnv", "Obstacle push"), ("PickAndPlaceEnv", "Pick-and-place")):
         e = d["envs"][name]
         met = "met" if e["step_ratio_vs_lift"] >= d["target_step_ratio"] else "**not met**"
+        base = f"robosuite Lift + Sawyer {lift['steps_per_s']} steps/s, reset {lift['reset_ms']} ms"
+        ratio = f"{e['step_ratio_vs_lift']} (steps), {e['reset_ratio_vs_lift']} (reset time)"
+        stock = d["envs"].get(f"{name} (robosuite step)")
+        if stock is not None and raw is not None:
+            base += (
+                f"; the same task stepped by robosuite's `step` {stock['steps_per_s']} steps/s; "
+                f"raw `mj_step` on its model {raw['steps_per_s']} steps/s"
+            )
+            ratio += (
+                f"; {e['speedup_vs_stock']} x robosuite's `step`; {e['step_ratio_vs_raw_mj_step']} of raw "
+                f"`mj_step` (robosuite's `step`: {stock['step_ratio_vs_raw_mj_step']})"
+            )
         rows.append(
             (
                 f"task env speed, {label} (CPU time)",
                 f"{e['steps_per_s']} steps/s, reset {e['reset_ms']} ms",
                 base,
-                f"{e['step_ratio_vs_lift']} (steps), {e['reset_ratio_vs_lift']} (reset time)",
+                ratio,
                 f">= {d['target_step_ratio']} ({met})",
             )
         )
