@@ -1,10 +1,11 @@
 """`LeanStep` (the tasks' control step) leaves the MuJoCo state robosuite's own `step` leaves, bit for bit.
 
-Two copies of each task, one stepped through `silo.envs.lean_step.LeanStep` (the default), one
-with `scene.lean_step = False` (robosuite's `MujocoEnv.step`), get the same seeds and the same
-random actions (gripper commands included, some outside [-1, 1]); after every step the whole
-integration state (time, qpos, qvel, act, warm start, ctrl, applied forces, mocap), the derived
-positions and the 21-d observation must be equal with `np.array_equal`.
+Two copies of each task (the real-robot twin too: it shares the scene), one stepped through
+`silo.envs.lean_step.LeanStep` (the default), one with `scene.lean_step = False` (robosuite's
+`MujocoEnv.step`), get the same seeds and the same random actions (gripper commands included,
+some outside [-1, 1]); after every step the whole integration state (time, qpos, qvel, act, warm
+start, ctrl, applied forces, mocap), the derived positions and the observation must be equal
+with `np.array_equal`.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import numpy as np
 import pytest
 
 from silo.envs.lean_step import LeanStep
+from silo.envs.real_twin import ObstaclePushRealEnv
 from silo.envs.tasks import ObstaclePushEnv, PickAndPlaceEnv, _SawyerTask
 
 EPISODES = 3
@@ -29,7 +31,10 @@ def _state(env: _SawyerTask) -> np.ndarray:
     return out
 
 
-@pytest.fixture(params=[ObstaclePushEnv, PickAndPlaceEnv], ids=["obstacle-push", "pick-and-place"])
+@pytest.fixture(
+    params=[ObstaclePushEnv, PickAndPlaceEnv, ObstaclePushRealEnv],
+    ids=["obstacle-push", "pick-and-place", "obstacle-push-real"],
+)
 def pair(request: pytest.FixtureRequest) -> Iterator[tuple[_SawyerTask, _SawyerTask]]:
     lean, stock = request.param(), request.param()
     stock.scene.lean_step = False
@@ -69,8 +74,10 @@ def test_same_state_after_every_step(pair: tuple[_SawyerTask, _SawyerTask]) -> N
                 stock.scene.cur_time,
                 stock.scene.done,
             ), where
-        assert out_l[3], "the episode ran to its truncation"
-    assert lean.scene.timestep == stock.scene.timestep == lean.max_episode_steps
+            if out_l[2] or out_l[3]:
+                break
+        assert out_l[2] or out_l[3], "the episode ran to its end"
+        assert lean.scene.timestep == stock.scene.timestep == t + 1
 
 
 def test_bad_actions_raise_the_same_errors(pair: tuple[_SawyerTask, _SawyerTask]) -> None:

@@ -8,6 +8,10 @@ Observation (21, float32), paper Table 3: block position (3) and quaternion w-x-
 the gripper's position (3), quaternion (4), linear velocity (3, m/s), angular velocity (3,
 rad/s) and finger opening (1, m). Episodes truncate after 50 steps (`truncated`, never
 `terminated`); `terminated` is set only if the block falls off the table.
+
+Each step runs the scene's `TableScene.advance`: robosuite's physics and controllers through
+`silo.envs.lean_step.LeanStep`, bit for bit robosuite's own `step` and about twice as fast
+(`bench/env_speed.py`); `env.scene.lean_step = False` steps through robosuite's `step` instead.
 """
 
 from __future__ import annotations
