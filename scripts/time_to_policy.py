@@ -94,12 +94,14 @@ def run_line(group: Group, name: str) -> list[str] | None:
     rows = read_rows(folder)
     final: dict[str, Any] = json.loads((folder / "final_eval.json").read_text())
     info: dict[str, Any] = json.loads((folder / "info.json").read_text())
-    wall = float(final.get("wall_s") or (rows[-1]["wall_s"] if rows else 0.0))
+    # a run without its own wall_s (recorded before the time budget existed) may have resumed:
+    # its longest invocation's clock is the best figure its rows hold
+    wall = float(final.get("wall_s") or max((r["wall_s"] for r in rows), default=0.0))
     steps = int(info.get("env_steps") or (rows[-1]["env_steps"] if rows else 0))
     cells = [group.label, name, *(fmt_reach(first_reach(rows, lv)) for lv in LEVELS)]
     cells += [f"{final['success_rate']:.2f} ({final['coverage']:.2f})", f"{wall / 60:.1f} min, {steps / 1000:.0f}K"]
     found = re.search(r"\(host (\w+)", str(info.get("machine", "")))
-    cells.append(found.group(1) if found else "?")
+    cells.append(str(info.get("host") or (found.group(1) if found else "?")))
     return cells
 
 
