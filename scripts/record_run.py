@@ -1,7 +1,7 @@
 """Copy a finished run's summary into results/ and write its info.json.
 
     python scripts/record_run.py RUN_FOLDER results/runs/<task>/<name> \
-        --machine "2-core AMD EPYC VM, no GPU (host J)" --recreate "silo train ..." [--note TEXT]...
+        --machine "2-core AMD EPYC VM, no GPU (host A)" --recreate "silo train ..." [--note TEXT]...
 
 Copies config.json, metrics.csv, final_eval.json and the final weights (`checkpoint/
 weights.safetensors`, or the run's own `weights.safetensors`: the flat peer's) and writes
