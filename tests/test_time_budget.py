@@ -27,7 +27,15 @@ from tests.test_distributed import FAKE_ENV, base_env, cfg_flags, fake_cfg, fake
 
 @pytest.mark.parametrize(
     ("text", "seconds"),
-    [("2h", 7200.0), ("20m", 1200.0), ("20min", 1200.0), ("90s", 90.0), ("1200", 1200.0), ("1.5h", 5400.0), (" 2H ", 7200.0)],
+    [
+        ("2h", 7200.0),
+        ("20m", 1200.0),
+        ("20min", 1200.0),
+        ("90s", 90.0),
+        ("1200", 1200.0),
+        ("1.5h", 5400.0),
+        (" 2H ", 7200.0),
+    ],
 )
 def test_parse_duration(text: str, seconds: float) -> None:
     assert parse_duration(text) == seconds
@@ -144,7 +152,9 @@ def test_distributed_run_ends_by_its_deadline(tmp_path: Path) -> None:
     assert 0 < run["learner_env_steps"] < UNBOUNDED_STEPS
     # the result is written by the deadline; the driver's own shutdown (Ray) comes after it
     written = (out / "final_eval.json").stat().st_mtime
-    assert written - (time.time() - took) <= budget, f"final_eval.json {written - (time.time() - took):.1f} s after start"
+    assert written - (time.time() - took) <= budget, (
+        f"final_eval.json {written - (time.time() - took):.1f} s after start"
+    )
     assert "time budget: stopping" in (out / "learner.log").read_text()
     # a restarted driver (`--auto-resume`) finds it finished; a resume with a new budget goes on
     assert finished_run(out, cfg.steps, budget) is not None
