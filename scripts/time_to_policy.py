@@ -34,6 +34,8 @@ class Group:
     label: str
     root: str
     names: tuple[str, ...]
+    same_host: bool = True
+    """Whether its runs ran on the host of the others (only then is it on the wall-clock plot)."""
 
 
 GROUPS = (
@@ -60,6 +62,7 @@ GROUPS = (
         "SILO, paper's settings, env-step budget (before)",
         "results/runs",
         ("learned-s0-50k", "learned-s1", "learned-s2"),
+        same_host=False,
     ),
 )
 
@@ -142,9 +145,9 @@ def figures(out: Path) -> list[str]:
                     continue
                 rows = read_rows(folder)
                 label = group.label if i == 0 else None
-                axes[0].plot(
-                    [r["wall_s"] / 60 for r in rows], [r["success_rate"] for r in rows], color=color, label=label
-                )
+                if group.same_host:
+                    minutes = [r["wall_s"] / 60 for r in rows]
+                    axes[0].plot(minutes, [r["success_rate"] for r in rows], color=color, label=label)
                 axes[1].plot(
                     [r["env_steps"] for r in rows], [r["success_rate"] for r in rows], color=color, label=label
                 )
@@ -154,7 +157,7 @@ def figures(out: Path) -> list[str]:
             ax.set_ylabel("held-out success")
             ax.set_ylim(-0.02, 1.02)
             ax.grid(alpha=0.3)
-        axes[0].legend(fontsize=8)
+        axes[1].legend(fontsize=8)
         fig.suptitle(f"{task}: time to policy")
         fig.tight_layout()
         path = out / f"time-to-policy-{task}.png"
