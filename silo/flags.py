@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from silo.config import RESUME_FIELDS, TrainConfig, field_help, for_resume, given_fields
+from silo.tasks import task_spec
 from silo.time_budget import UNBOUNDED_STEPS, parse_duration
 
 DURATION_FLAGS = {"time_budget_s": "--time-budget"}
@@ -50,12 +51,12 @@ def _duration(text: str) -> float:
 
 def config_from_args(args: argparse.Namespace) -> TrainConfig:
     """A new run's config: the flags set, the defaults for the rest, and the task's demo files
-    (`data/<task>-train.h5`, `data/<task>-test.h5`) unless given; `--time-budget` without
+    (`data/<task>-train.h5`, `data/<task>-test.h5`; `TaskSpec.demo_task`'s) unless given; `--time-budget` without
     `--steps` leaves the steps unbounded (`UNBOUNDED_STEPS`). ValueError for a bad value."""
     values = given_fields(args)
-    task = values.get("task", TrainConfig.task)
-    values.setdefault("train_demos", f"data/{task}-train.h5")
-    values.setdefault("eval_demos", f"data/{task}-test.h5")
+    demos = task_spec(values.get("task", TrainConfig.task)).demo_task
+    values.setdefault("train_demos", f"data/{demos}-train.h5")
+    values.setdefault("eval_demos", f"data/{demos}-test.h5")
     if values.get("time_budget_s") and "steps" not in values:
         values["steps"] = UNBOUNDED_STEPS
     return TrainConfig(**values)

@@ -16,6 +16,7 @@ from typing import Any
 
 from silo.checkpoint import WEIGHTS, read_config, read_state
 from silo.config import TrainConfig
+from silo.tasks import task_spec
 
 
 def relative_to(path: str | Path, base: Path) -> str:
@@ -115,12 +116,13 @@ def release_info(run: Path, dest: Path, base: Path) -> dict[str, Any]:
     cfg = read_config(run / "checkpoint")
     final = json.loads((run / "final_eval.json").read_text())
     env_steps = last_env_steps(run)
+    test_demos = f"data/{task_spec(cfg.task).demo_task}-test.h5"
     info: dict[str, Any] = {
         "source_run": relative_to(run, base),
         "env_steps": env_steps,
         "held_out": {k: final[k] for k in ("num_demos", "success_rate", "coverage", "subgoal_reach_rate")},
         "recreate": recreate_command(cfg, run, base),
-        "evaluate": f"silo eval --checkpoint {relative_to(dest, base)} --demos data/{cfg.task}-test.h5 --json",
+        "evaluate": f"silo eval --checkpoint {relative_to(dest, base)} --demos {test_demos} --json",
     }
     resumes = run / "resume.jsonl"
     if resumes.is_file():  # say where the run was resumed: `recreate` runs it through in one go

@@ -80,6 +80,14 @@ class TaskSpec:
     """Length unit of demo frames and of the embedding."""
     workspace_low_m: tuple[float, float, float] = WORKSPACE_LOW_M
     workspace_high_m: tuple[float, float, float] = WORKSPACE_HIGH_M
+    demos_of: str | None = None
+    """The task whose demonstration files this one trains and evaluates on (the same demonstrator
+    and frames, another learner); None: its own. Such a task has no demo generator of its own."""
+
+    @property
+    def demo_task(self) -> str:
+        """The `task` attribute its demonstration files carry: `demos_of`, else its own name."""
+        return self.demos_of or self.name
 
     def frame_embedder(self) -> Callable[[FloatArray], FloatArray] | None:
         """The embedding function (imported now), or None when the task uses the object's xyz."""
@@ -110,6 +118,18 @@ TASKS: dict[str, TaskSpec] = {
             max_episode_steps=50,
             threshold_m=0.02,
             recorder="silo.demos.baxter:record_pick_place_demo_with_meta",
+        ),
+        TaskSpec(
+            name="pick-and-place-short-reach",
+            env_id="silo/PickAndPlaceShortReach-v1",
+            env_class="silo.envs.tasks:PickAndPlaceShortReachEnv",
+            obs_dim=21,
+            act_dim=4,
+            goal_dim=3,
+            max_episode_steps=50,
+            threshold_m=0.02,
+            recorder="silo.demos.baxter:record_pick_place_demo_with_meta",
+            demos_of="pick-and-place",  # the same demonstrations; 5-8 consecutive frames out of reach
         ),
         TaskSpec(
             name="obstacle-push-real",

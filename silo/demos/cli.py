@@ -31,6 +31,7 @@ from silo.demos.format import (
     load_demos,
     save_demos,
     split_spec,
+    task_spec,
 )
 
 __all__ = ["add_demos_subparser", "cmd_generate", "cmd_inspect", "summarize"]
@@ -75,6 +76,9 @@ def cmd_generate(args: argparse.Namespace) -> int:
     """Record the split and write it; one progress line per demonstration."""
     from silo.demos.splits import generate_split
 
+    uses = task_spec(args.task).demos_of
+    if uses is not None:
+        return _error(f"{args.task} has no demonstrations of its own: it uses {uses}'s (--task {uses})")
     spec = split_spec(args.task, args.split)
     num = spec.num if args.num is None else args.num
     seed = spec.seed if args.seed is None else args.seed

@@ -250,8 +250,10 @@ def _header(path: Path, f: h5py.File, task: str | None = None) -> dict[str, Any]
     units = task_spec(str(attrs["task"])).units
     if "units" in attrs and attrs["units"] != units:
         raise DemoFileError(path, f"units are {attrs['units']!r}, expected {units!r}")
-    if task is not None and attrs["task"] != task:
-        raise DemoFileError(path, f"demonstrations of task {attrs['task']!r}, but the run's task is {task!r}")
+    if task is not None and attrs["task"] != task_spec(task).demo_task:
+        expected = task_spec(task).demo_task
+        uses = "" if expected == task else f" (it uses the demonstrations of {expected!r})"
+        raise DemoFileError(path, f"demonstrations of task {attrs['task']!r}, but the run's task is {task!r}{uses}")
     return attrs
 
 

@@ -51,6 +51,9 @@ def generate_split(
         raise ValueError(f"unknown split {split!r} (expected one of {', '.join(SPLITS)})")
     if task not in TASKS:
         raise ValueError(f"unknown task {task!r} (expected one of {', '.join(TASKS)})")
+    uses = task_spec(task).demos_of
+    if uses is not None:
+        raise ValueError(f"{task} has no demonstrations of its own: it uses {uses}'s (generate those)")
     spec = split_spec(task, split)
     num = spec.num if num is None else int(num)
     seed = spec.seed if seed is None else int(seed)

@@ -22,6 +22,7 @@ __all__ = [
     "PICK_MILESTONE_ABS_Y_RANGE",
     "PICK_MILESTONE_X_RANGE",
     "PICK_REACH_Y_DEFAULT",
+    "PICK_REACH_Y_SHORT",
     "PICK_TARGET_X_RANGE",
     "PICK_TARGET_Y_RANGE",
     "PUSH_GOAL_CENTER_XY",
@@ -80,6 +81,10 @@ PICK_TARGET_X_RANGE = (0.06, 0.10)
 PICK_REACH_Y_DEFAULT = 0.10
 """The Sawyer's lateral reach |y| <= 0.10 m (the paper's red planes): the milestone is >= 3.5 cm
 outside it, more than the 2 cm threshold, while the target area is inside."""
+PICK_REACH_Y_SHORT = 0.06
+"""The reduced reach of `silo/PickAndPlaceShortReach-v1` (the paper's window ablation, Sec. 4.4):
+the same demonstrations then hold 5-8 consecutive frames out of reach (1-4 at the default), while
+every final frame (|y| <= 0.05 m) stays inside."""
 
 
 def pick_reach_box(reach_y: float = PICK_REACH_Y_DEFAULT) -> tuple[FloatArray, FloatArray]:

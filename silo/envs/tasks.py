@@ -1,4 +1,5 @@
-"""Gymnasium tasks with a simulated Sawyer learner: Obstacle push and Pick-and-place.
+"""Gymnasium tasks with a simulated Sawyer learner: Obstacle push and Pick-and-place (and its
+reduced-reach variant for the meta-window ablation).
 
 Both tasks have no reward of their own (paper App. A: the only signal is whether the block
 reaches a demonstration frame chosen by SILO's meta policy); `step` returns reward 0.0 and
@@ -247,3 +248,14 @@ class PickAndPlaceEnv(_SawyerTask):
 
     def _move(self, action: FloatArray) -> tuple[FloatArray, float]:
         return action[:3], float(action[3])
+
+
+class PickAndPlaceShortReachEnv(PickAndPlaceEnv):
+    """Pick-and-place with the reach reduced to |y| <= `PICK_REACH_Y_SHORT` (0.06 m): the paper's
+    meta-window ablation (Sec. 4.4). Pick-and-place's demonstrations then hold 5-8 consecutive
+    frames out of reach, more than a meta window of 5 can step over."""
+
+    task_id = "pick-and-place-short-reach"
+
+    def __init__(self, start_above_block_m: float = PICK_START_ABOVE_BLOCK_M) -> None:
+        super().__init__(reach_y=geo.PICK_REACH_Y_SHORT, start_above_block_m=start_above_block_m)
