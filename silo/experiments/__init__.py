@@ -1,0 +1,1 @@
+"""Sweeps of `silo train` runs: Table 1 and the paper's ablations (`silo experiments`)."""
