@@ -1,6 +1,7 @@
-"""The arithmetic of `bench/scaling_model.py`'s model on given parts: each limit, the bottleneck
-chosen, the shared-cores cap, the crossovers, and the env steps to a success rate read from
-recorded runs' metrics.csv files (warm starts counting the run they started from)."""
+"""The arithmetic of the scaling model (`bench/scaling/model.py`) on given parts: each limit, the
+bottleneck chosen, the shared-cores cap, the crossovers, and the env steps to a success rate read
+from recorded runs' metrics.csv files (`bench/scaling/recorded.py`; warm starts counting the run
+they started from)."""
 
 from __future__ import annotations
 
@@ -11,15 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from bench.scaling_model import (
-    Parts,
-    check,
-    crossover,
-    predict,
-    run_updates_per_step,
-    steps_to_success,
-    success_target,
-)
+from bench.scaling.model import Parts, check, crossover, predict, run_updates_per_step
+from bench.scaling.recorded import steps_to_success, success_target
 
 PARTS = Parts(
     actor_cpu_s_per_step=0.02,  # 50 env steps/s per actor
