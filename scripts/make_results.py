@@ -1,13 +1,15 @@
 """Build docs/results.md and its figures from the committed run summaries in results/runs/.
 
-    python scripts/make_results.py [--trajectories]
+    python scripts/make_results.py [--check] [--figures] [--trajectories RUN_DIR [--num N]]
 
-Table 1 form: success rate (coverage) on the held-out demonstrations, mean over seeds, the
-paper's figures beside ours. Learning curves: held-out success rate against env steps (mean
-and range over seeds, from each run's metrics.csv; periodic evaluations use the first
-`eval_num` held-out demos, the last point all of them). With --trajectories it also
-re-evaluates the released Obstacle push policy on a few held-out demonstrations and draws the
-paper's Fig. 8: demo frames, chosen sub-goals, block paths, obstacle box.
+Writes, between markers: Table 1 at equal budgets from the plan's cells (`results_table1`), the
+earlier recorded runs' mixed-budget table (`EARLIER_RUNS`, until every cell of the equal-budget
+one is filled), the learning curves' captions, and the ablations section (`results_ablations`);
+and draws the curves and the ablation figures into docs/img/. `--check` exits 1 when the text is
+not what the run files give (it draws nothing). `--figures` also redraws the distributed runs'
+curves. `--trajectories RUN_DIR` re-evaluates the policy of a run folder holding weights (a
+released policy or a recorded run) on its task's first N held-out demonstrations and draws the
+paper's Fig. 8: demo frames, chosen sub-goals, object paths, the obstacle box if any.
 """
 
 from __future__ import annotations
@@ -15,90 +17,31 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import re
 import sys
-from collections import defaultdict
 from pathlib import Path
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
-from matplotlib.ticker import FuncFormatter
+import results_ablations
+import results_table1
+from results_common import EARLIER_RUNS, METAS, PAPER, PAPER_TEXT, STEPS_K, TASK_TITLES, TASKS, budget, replace_between
 
-STEPS_K = FuncFormatter(lambda x, _pos: f"{x / 1000:g}K" if x else "0")
-"""Env-step axis labels in thousands (20K, 140K), so that long runs' ticks do not run together."""
+from silo.experiments.plans import ablations, table1
 
-PAPER = {  # Table 1 of the paper: success (coverage)
-    ("obstacle-push", "sequential"): (0.00, 0.424),
-    ("obstacle-push", "random-skip"): (0.13, 0.173),
-    ("obstacle-push", "learned"): (0.70, 0.496),
-    ("pick-and-place", "sequential"): (0.00, 0.676),
-    ("pick-and-place", "random-skip"): (0.23, 0.567),
-    ("pick-and-place", "learned"): (0.95, 0.811),
-    ("furniture-assembly", "sequential"): (0.00, 0.30),
-    ("furniture-assembly", "random-skip"): (0.10, 0.20),
-    ("furniture-assembly", "learned"): (0.40, 0.41),
-    ("obstacle-push-real", "random-skip"): (0.1, 0.195),
-    ("obstacle-push-real", "learned"): (0.25, 0.496),
-}
-TASKS = ("obstacle-push", "pick-and-place", "furniture-assembly", "obstacle-push-real")
-METAS = (("sequential", "Sequential"), ("random-skip", "Random-skip"), ("learned", "Meta policy (ours)"))
-
-
-def load_runs(root: Path) -> dict[tuple[str, str], list[dict]]:
-    runs: dict[tuple[str, str], list[dict]] = defaultdict(list)
-    for final in sorted(root.glob("*/*/final_eval.json")):
-        if "-dist" in final.parent.name:  # distributed runs: compared with their local twin in dist_vs_local
-            continue
-        cfg = json.loads((final.parent / "config.json").read_text())
-        if cfg.get("embedding", "state") != "state":  # pos-pred runs have their own section in results.md
-            continue
-        with (final.parent / "metrics.csv").open() as f:
-            rows = list(csv.DictReader(f))
-        runs[(cfg["task"], cfg["meta"])].append(
-            {"name": final.parent.name, "cfg": cfg, "final": json.loads(final.read_text()), "rows": rows}
-        )
-    return runs
-
-
-TABLE1: dict[tuple[str, str], tuple[str, ...]] = {
-    ("obstacle-push", "sequential"): ("sequential-s0", "sequential-s1", "sequential-s2"),
-    ("obstacle-push", "random-skip"): ("random-skip-s0", "random-skip-s1", "random-skip-s2"),
-    ("obstacle-push", "learned"): (
-        "learned-w7-s0-dist2-warm578k-452k",
-        "learned-w7-s1-dist2-warm575k-404k",
-        "learned-w7-s2-dist2-802k",
-    ),
-    ("pick-and-place", "sequential"): ("sequential-s0", "sequential-s1", "sequential-s2"),
-    ("pick-and-place", "random-skip"): ("random-skip-s0", "random-skip-s1", "random-skip-s2"),
-    ("pick-and-place", "learned"): ("learned-s0-50k", "learned-s1", "learned-s2"),
-    ("pick-and-place", "pos-pred"): (
-        "learned-pospredref-s0-60k",
-        "learned-pospredref-s1-60k",
-        "learned-pospredref-s2-60k",
-    ),
-    ("furniture-assembly", "sequential"): ("sequential-s0",),
-    ("furniture-assembly", "random-skip"): ("random-skip-s0",),
-    ("furniture-assembly", "learned"): ("learned-s0", "learned-s1-400k", "learned-s2-400k"),
-    ("obstacle-push-real", "sequential"): ("sequential-s0", "sequential-s1"),
-    ("obstacle-push-real", "random-skip"): ("random-skip-s0", "random-skip-s1"),
-    ("obstacle-push-real", "learned"): ("learned-w10-s3-dist2-400k",),
-}
-"""The recorded runs (`results/runs/<task>/<name>/`) of each Table 1 cell: each seed's latest cut."""
 ROWS = (*METAS, ("pos-pred", "Meta policy, pos pred"))
-TASK_TITLES = {
-    "obstacle-push": "Obstacle push",
-    "pick-and-place": "Pick-and-place",
-    "furniture-assembly": "Furniture assembly",
-    "obstacle-push-real": "Real twin",
-}
-PAPER_TEXT = {
-    ("pick-and-place", "pos-pred"): "comparable to state (Fig. 5)",
-    ("obstacle-push-real", "sequential"): "N/A",
-}
 MARK = ("<!-- table1 -->", "<!-- /table1 -->")
+EARLIER_NOTE = (
+    "Obstacle push's meta policy: seeds 0 and 1 are warm starts from their own runs' recorded ~575K weights (so "
+    "their budget counts both parts), seed 2 is one run; at about 575-589K, each from one run, the three seeds "
+    "average 0.65 (0.538). Pick-and-place's pos-pred row is the 3D position predictor with the predictor "
+    "refreshed in the loop (see Differences from the paper)."
+)
+FILLED_NOTE = (
+    "Every cell of Table 1 above comes from its equal-budget runs; [runs.md](runs.md) lists the earlier "
+    "recorded runs, at other budgets."
+)
 
 
 def run_record(root: Path, task: str, name: str) -> dict[str, Any]:
@@ -118,16 +61,6 @@ def run_record(root: Path, task: str, name: str) -> dict[str, Any]:
     }
 
 
-def budget(steps: list[int]) -> str:
-    """`30K`, `30-50K`, `0.4-0.56M`: the env-step budget of a cell's runs, to 2 significant digits."""
-    lo, hi = min(steps), max(steps)
-    if hi >= 1_000_000 or (hi >= 400_000 and hi != lo):
-        a, b = (f"{v / 1e6:.2g}" + ("" if "." in f"{v / 1e6:.2g}" else ".0") for v in (lo, hi))
-        return f"{a}M" if a == b else f"{a}-{b}M"
-    a, b = f"{lo / 1000:.0f}", f"{hi / 1000:.0f}"
-    return f"{a}K" if a == b else f"{a}-{b}K"
-
-
 def cell(runs: list[dict[str, Any]]) -> str:
     s = np.mean([r["final"]["success_rate"] for r in runs])
     c = np.mean([r["final"]["coverage"] for r in runs])
@@ -137,8 +70,6 @@ def cell(runs: list[dict[str, Any]]) -> str:
 
 def recreate_lines(runs: list[dict[str, Any]]) -> list[str]:
     """The cell's re-create commands: one `for s in ...` loop when the runs differ only in seed."""
-    import re
-
     commands = [r["info"]["recreate"] for r in runs]
     seeds = [str(r["cfg"]["seed"]) for r in runs]
     generic = [
@@ -150,7 +81,9 @@ def recreate_lines(runs: list[dict[str, Any]]) -> list[str]:
     return commands
 
 
-def table(root: Path) -> str:
+def earlier_table(root: Path) -> str:
+    """The earlier recorded runs of each Table 1 cell (`EARLIER_RUNS`, mixed budgets) and their
+    re-create commands (each run's own, from its info.json)."""
     head = "| | " + " | ".join(f"{TASK_TITLES[t]} | (paper)" for t in TASKS) + " |"
     lines = [head, "|---" * (1 + 2 * len(TASKS)) + "|"]
     commands = [
@@ -163,72 +96,30 @@ def table(root: Path) -> str:
         cells = [label]
         commands.append(f"# {label}")
         for task in TASKS:
-            names = TABLE1.get((task, meta))
+            names = EARLIER_RUNS.get((task, meta))
             runs = [run_record(root, task, n) for n in names] if names else []
             cells.append(cell(runs) if runs else "-")
             p = PAPER.get((task, meta))
             cells.append(PAPER_TEXT.get((task, meta)) or (f"{p[0]:.2f} ({p[1]:.3f})" if p else "-"))
             commands += recreate_lines(runs)
         lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines + commands + ["```"])
+    return "\n".join([*lines, *commands, "```", "", EARLIER_NOTE])
 
 
-def write_table(root: Path, doc: Path, check: bool) -> bool:
-    """Put `table(root)` between the markers of `doc`; with `check`, only say whether it is there."""
-    text = doc.read_text()
-    head, rest = text.split(MARK[0] + "\n", 1)
-    _, tail = rest.split(MARK[1], 1)
-    new = f"{head}{MARK[0]}\n{table(root)}\n{MARK[1]}{tail}"
-    if check:
-        return new == text
-    doc.write_text(new)
-    return True
+def generated(root: Path, text: str) -> str:
+    """docs/results.md's `text` with every generated section rewritten from the run files."""
+    plan, abl = table1(), ablations()
+    earlier = earlier_table(root) if not results_table1.filled(results_table1.summaries(root, plan)) else FILLED_NOTE
+    text = replace_between(text, results_table1.MARK, results_table1.table(root, plan))
+    text = replace_between(text, MARK, earlier)
+    text = replace_between(text, results_table1.CURVES_MARK, results_table1.curves_text(root, plan))
+    return replace_between(text, results_ablations.MARK, results_ablations.text(root, abl))
 
 
-def curves(runs: dict[tuple[str, str], list[dict]], out: Path) -> list[str]:
-    written = []
-    for task in TASKS:
-        fig, ax = plt.subplots(figsize=(5, 3.5))
-        any_run = False
-        for meta, label in METAS:
-            longest: dict[int, dict] = {}
-            for r in runs.get((task, meta), []):  # a `-60k`-style snapshot is the same seed's run cut short
-                seed = int(r["cfg"]["seed"])
-                if seed not in longest or len(r["rows"]) > len(longest[seed]["rows"]):
-                    longest[seed] = r
-            rs = list(longest.values())
-            if not rs:
-                continue
-            any_run = True
-            # Seeds may differ in length: average at the env steps (to 1K) all of them evaluated at,
-            # each seed's last row at that step (a run's final 100-demo evaluation repeats its last step).
-            by_step = [{round(float(x["env_steps"]), -3): float(x["success_rate"]) for x in r["rows"]} for r in rs]
-            common = sorted(set.intersection(*(set(b) for b in by_step)))
-            steps = np.array(common)
-            succ = np.array([[b[k] for k in common] for b in by_step])
-            seeds = f"mean of {len(rs)} seeds" if len(rs) > 1 else "1 seed"
-            (line,) = ax.plot(steps, succ.mean(0), label=f"{label} ({seeds})")
-            if len(rs) > 1:
-                ax.fill_between(steps, succ.min(0), succ.max(0), alpha=0.2, color=line.get_color())
-            for r in rs:  # each seed in full (they may differ in length)
-                seed_steps = [float(x["env_steps"]) for x in r["rows"]]
-                seed_succ = [float(x["success_rate"]) for x in r["rows"]]
-                ax.plot(seed_steps, seed_succ, color=line.get_color(), alpha=0.35, linewidth=0.8)
-        if not any_run:
-            plt.close(fig)
-            continue
-        ax.set_xlabel("environment steps")
-        ax.xaxis.set_major_formatter(STEPS_K)
-        ax.set_ylabel("held-out success rate")
-        ax.set_ylim(-0.02, 1.02)
-        ax.set_title(task)
-        ax.legend(fontsize=8)
-        fig.tight_layout()
-        path = out / f"curve-{task}.png"
-        fig.savefig(path, dpi=120)
-        plt.close(fig)
-        written.append(path.name)
-    return written
+def figures(root: Path, out: Path) -> list[str]:
+    """The figures of the generated sections: Table 1's curves and the ablations'."""
+    out.mkdir(parents=True, exist_ok=True)
+    return results_table1.curves(root, table1(), out) + results_ablations.figures(root, ablations(), out)
 
 
 def _finish_success_coverage(
@@ -310,65 +201,92 @@ def distributed_curves(root: Path, out: Path) -> list[str]:
     return written
 
 
-def trajectories(checkpoint: Path, demos: str, out: Path, num: int = 8) -> str:
-    from silo.envs import make_task
-    from silo.evaluate_cli import run_eval
-
-    result = run_eval(checkpoint, demos, num, keep_paths=True)
+def trajectories(run_dir: Path, demos: str | None, out: Path, num: int = 8) -> str:
+    """Evaluate the policy in `run_dir` (a folder with config.json and weights) on the first `num`
+    held-out demonstrations (`demos`, default its task's `data/<task>-test.h5`) and draw each
+    episode: demo frames, the sub-goals chosen, the object's path, the obstacle box if the task has
+    one. Returns the image's name under `out`."""
+    from silo.checkpoint import WEIGHTS
     from silo.demos.format import load_demos
+    from silo.envs import make_task
+    from silo.evaluate_cli import checkpoint_config, run_eval
+    from silo.tasks import task_spec
 
-    demo_pos = [d.positions for d in load_demos(demos)[:num]]
+    if num <= 0:
+        raise ValueError(f"--num must be > 0 (got {num})")
+    folder, cfg = checkpoint_config(run_dir)
+    if not (folder / WEIGHTS).is_file():
+        raise ValueError(f"{run_dir}: no {WEIGHTS} (this run was recorded without its weights)")
+    demos_file = demos or f"data/{task_spec(cfg.task).demo_task}-test.h5"
+    result = run_eval(run_dir, demos_file, num, keep_paths=True)
+    demo_pos = [d.positions for d in load_demos(demos_file, cfg.task)[:num]]
     env = make_task(result["task"])
-    centre, half = env.obstacle_box()
+    box = env.obstacle_box()
     env.close()
-    cols = 4
-    fig, axes = plt.subplots(2, cols, figsize=(3 * cols, 6), sharex=True, sharey=True)
+    cols = min(4, len(demo_pos))
+    rows = -(-len(demo_pos) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3 * cols, 3 * rows), sharex=True, sharey=True, squeeze=False)
     for ax, ep, demo in zip(axes.flat, result["episodes"], demo_pos, strict=False):
-        ax.add_patch(
-            plt.Rectangle((centre[0] - half[0], centre[1] - half[1]), 2 * half[0], 2 * half[1], color="red", alpha=0.5)
-        )
+        if box is not None:
+            centre, half = box
+            corner = (centre[0] - half[0], centre[1] - half[1])
+            ax.add_patch(plt.Rectangle(corner, 2 * half[0], 2 * half[1], color="red", alpha=0.5))
         ax.plot(demo[:, 0], demo[:, 1], ".", color="purple", ms=6, label="demo frames")
-        chosen = np.array([demo[g] for g in ep["chosen"]])
+        chosen = np.array([demo[g] for g in ep["chosen"]]).reshape(-1, demo.shape[1])
         ax.plot(chosen[:, 0], chosen[:, 1], "o", mfc="none", mec="purple", ms=11, label="chosen sub-goals")
         path = np.array(ep["block_path"])
         ok = ep["success"]
         ax.plot(
-            path[:, 0], path[:, 1], "-", color="tab:blue" if ok else "tab:red", lw=2 if ok else 1, label="block path"
+            path[:, 0], path[:, 1], "-", color="tab:blue" if ok else "tab:red", lw=2 if ok else 1, label="object path"
         )
         ax.set_aspect("equal")
         ax.set_title("success" if ok else "failure", fontsize=9)
+    for ax in axes.flat[len(demo_pos) :]:
+        ax.set_visible(False)
     axes.flat[0].legend(fontsize=6, loc="lower left")
-    fig.suptitle(f"{result['task']}: held-out demonstrations (x, y in m)")
+    fig.suptitle(f"{result['task']}: {run_dir.name} on held-out demonstrations (x, y in m)")
     fig.tight_layout()
-    name = f"trajectories-{checkpoint.name}.png"
-    fig.savefig(out / name, dpi=110)
+    name = run_dir.name if run_dir.name.startswith(cfg.task) else f"{cfg.task}-{run_dir.name}"
+    fig.savefig(out / f"trajectories-{name}.png", dpi=110)
     plt.close(fig)
-    return name
+    return f"trajectories-{name}.png"
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", default="results/runs")
     parser.add_argument("--docs", default="docs")
-    parser.add_argument("--check", action="store_true", help="exit 1 if docs/results.md's Table 1 is out of date")
-    parser.add_argument("--figures", action="store_true", help="also redraw the curves from the runs' metrics.csv")
-    parser.add_argument("--trajectories", default=None, help="an Obstacle push checkpoint: draw its Fig. 8")
+    parser.add_argument("--check", action="store_true", help="exit 1 if results.md is out of date")
+    parser.add_argument("--figures", action="store_true", help="also redraw the distributed runs' curves")
+    parser.add_argument("--trajectories", type=Path, default=None, help="a run folder with weights: draw its Fig. 8")
+    parser.add_argument("--demos", default=None, help="held-out demos for --trajectories (default: its task's)")
+    parser.add_argument("--num", type=int, default=8, help="held-out demos --trajectories draws")
     args = parser.parse_args()
     root, docs = Path(args.runs), Path(args.docs)
+    doc = docs / "results.md"
+    try:
+        text = doc.read_text()
+        new = generated(root, text)
+    except (OSError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     if args.check:
-        if not write_table(root, docs / "results.md", check=True):
-            print("docs/results.md's Table 1 is out of date: run python scripts/make_results.py", file=sys.stderr)
+        if new != text:
+            print("docs/results.md is out of date: run python scripts/make_results.py", file=sys.stderr)
             return 1
         return 0
-    write_table(root, docs / "results.md", check=False)
-    print("wrote Table 1 into", docs / "results.md")
-    if args.figures or args.trajectories:
-        (docs / "img").mkdir(parents=True, exist_ok=True)
-        figs = curves(load_runs(root), docs / "img") + dist_vs_local(root, docs / "img")
-        figs += distributed_curves(root, docs / "img")
-        if args.trajectories:
-            figs.append(trajectories(Path(args.trajectories), "data/obstacle-push-test.h5", docs / "img"))
-        print("figures:", ", ".join(figs))
+    doc.write_text(new)
+    print("wrote Table 1, the curves' captions and the ablations into", doc)
+    figs = figures(root, docs / "img")
+    if args.figures:
+        figs += dist_vs_local(root, docs / "img") + distributed_curves(root, docs / "img")
+    if args.trajectories:
+        try:
+            figs.append(trajectories(args.trajectories, args.demos, docs / "img", args.num))
+        except (OSError, ValueError) as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+    print("figures:", ", ".join(figs))
     return 0
 
 
