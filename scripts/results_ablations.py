@@ -158,13 +158,17 @@ def draw_demos(results: Path, sweep: Sweep, path: Path) -> None:
                 high.append(s.high - s.mean)
         if xs:
             ax.errorbar(xs, mean, yerr=[low, high], fmt="o-", color="C2", capsize=3, label="ours (mean, min-max)")
+        else:
+            ax.text(0.5, 0.5, "no run recorded yet", ha="center", va="center", transform=ax.transAxes, color="0.4")
         if key == "success":
             ax.plot(*PAPER_DEMOS, "k*", ms=10, label=f"paper, {PAPER_DEMOS[0]} demos")
         ax.set_xticks([c for c, _ in counts])
+        ax.set_xlim(0, counts[-1][0] + 5)
         ax.set_xlabel("training demonstrations")
         ax.set_ylabel(f"held-out {key}")
         ax.set_ylim(-0.02, 1.02)
-        legend_or_note(ax)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
     fig.suptitle("Obstacle push: number of training demonstrations", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
