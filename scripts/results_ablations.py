@@ -21,10 +21,11 @@ from results_common import (
     legend_or_note,
     plot_band,
     seeds_text,
+    summary_of,
 )
 
 from silo.experiments.plans import DEMO_COUNT_POOL, Group, Sweep
-from silo.experiments.summary import GroupSummary, mean_curve, spread, steps_to, summarize
+from silo.experiments.summary import GroupSummary, mean_curve, spread, steps_to
 
 MARK = ("<!-- ablations -->", "<!-- /ablations -->")
 LEVELS = (0.5, 0.8)
@@ -64,7 +65,7 @@ def eval_every_text(summaries: list[GroupSummary]) -> str:
 
 def window_table(results: Path, sweep: Sweep) -> str:
     groups = window_groups(sweep)
-    summaries = [summarize(results, g) for g in groups]
+    summaries = [summary_of(results, g) for g in groups]
     head = ["setting", "task", "env steps", "final: success (coverage), success min-max, seeds"]
     head += [f"env steps to {lv:g}" for lv in LEVELS]
     lines = ["| " + " | ".join(head) + " |", "|---" * len(head) + "|"]
@@ -86,7 +87,7 @@ def demos_table(results: Path, sweep: Sweep) -> str:
     head = ["training demos", "final: success (coverage), success min-max, seeds", "coverage min-max"]
     lines = ["| " + " | ".join(head) + " |", "|---" * len(head) + "|"]
     for count, group in demo_groups(sweep):
-        summary = summarize(results, group)
+        summary = summary_of(results, group)
         cov = summary.coverage
         lines.append(f"| {count} | {final_text(summary)} | {fmt_range(cov) if cov else '-'} |")
     return "\n".join(lines)
@@ -130,7 +131,7 @@ def text(results: Path, sweep: Sweep) -> str:
 def draw_window(results: Path, sweep: Sweep, path: Path) -> None:
     fig, ax = plt.subplots(figsize=(6, 3.8))
     for color, group in zip(WINDOW_COLORS, window_groups(sweep), strict=False):
-        summary = summarize(results, group)
+        summary = summary_of(results, group)
         if summary.runs:
             plot_band(ax, mean_curve(summary.runs), f"{group.label} ({seeds_text(summary)})", color)
     ax.set_xlabel("environment steps")
@@ -150,7 +151,7 @@ def draw_demos(results: Path, sweep: Sweep, path: Path) -> None:
     for ax, key in zip(axes, ("success", "coverage"), strict=True):
         xs, mean, low, high = [], [], [], []
         for count, group in counts:
-            s = getattr(summarize(results, group), key)
+            s = getattr(summary_of(results, group), key)
             if s is not None:
                 xs.append(count)
                 mean.append(s.mean)

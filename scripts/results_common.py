@@ -7,6 +7,8 @@ Imported by scripts/make_results.py, scripts/results_table1.py and scripts/resul
 
 from __future__ import annotations
 
+from functools import cache
+from pathlib import Path
 from typing import Any
 
 import matplotlib
@@ -15,7 +17,7 @@ matplotlib.use("Agg")
 from matplotlib.ticker import FuncFormatter
 
 from silo.experiments.plans import Group
-from silo.experiments.summary import GroupSummary, MeanCurve, Spread
+from silo.experiments.summary import GroupSummary, MeanCurve, Spread, summarize
 
 STEPS_K = FuncFormatter(lambda x, _pos: f"{x / 1000:g}K" if x else "0")
 """Env-step axis labels in thousands (20K, 140K), so that long runs' ticks do not run together."""
@@ -72,6 +74,12 @@ EARLIER_RUNS: dict[tuple[str, str], tuple[str, ...]] = {
 }
 """The earlier recorded runs (`results/runs/<task>/<name>/`) of each Table 1 cell, mixed budgets:
 each seed's latest cut."""
+
+
+@cache
+def summary_of(results: Path, group: Group) -> GroupSummary:
+    """`summarize(results, group)`, read once per run of the script (tables and figures share it)."""
+    return summarize(results, group)
 
 
 def fmt_steps(steps: float) -> str:

@@ -28,10 +28,11 @@ from results_common import (
     fmt_steps,
     group_command,
     plot_band,
+    summary_of,
 )
 
 from silo.experiments.plans import Sweep
-from silo.experiments.summary import GroupSummary, RunRecord, mean_curve, read_run, summarize
+from silo.experiments.summary import GroupSummary, RunRecord, mean_curve, read_run
 
 MARK = ("<!-- table1-sweep -->", "<!-- /table1-sweep -->")
 CURVES_MARK = ("<!-- curves -->", "<!-- /curves -->")
@@ -42,7 +43,7 @@ def summaries(results: Path, sweep: Sweep) -> dict[tuple[str, str], GroupSummary
     out = {}
     for task in TASKS:
         for meta, _label in METAS:
-            out[(task, meta)] = summarize(results, sweep.group(f"{task}/{meta}"))
+            out[(task, meta)] = summary_of(results, sweep.group(f"{task}/{meta}"))
     return out
 
 
@@ -87,7 +88,7 @@ def curve_lines(results: Path, sweep: Sweep, task: str) -> list[Line]:
     """Each meta policy's runs for `task`'s curve: the sweep's recorded ones, else the earlier."""
     lines = []
     for meta, _label in METAS:
-        planned = summarize(results, sweep.group(f"{task}/{meta}"))
+        planned = summary_of(results, sweep.group(f"{task}/{meta}"))
         if planned.runs:
             lines.append(Line(meta, planned.runs, f"the sweep's runs, {planned.recorded}/{planned.planned} seeds"))
             continue
