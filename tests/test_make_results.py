@@ -237,15 +237,22 @@ def test_check_reports_a_stale_doc_and_figures_are_drawn(tmp_path: Path) -> None
 
 
 def test_trajectories_are_drawn_from_a_recorded_run_folder(tmp_path: Path) -> None:
-    """Fig. 8 from a recorded run's weights, real robosuite, on 2 held-out demonstrations."""
-    from silo.demos.format import save_demos
-    from silo.demos.splits import generate_split
+    """Fig. 8 from a recorded run's weights, real robosuite, on 2 short straight demonstrations
+    (frames: block xyz and a unit quaternion, as `silo demos generate` writes them)."""
+    import numpy as np
 
-    demos = save_demos(tmp_path / "test.h5", generate_split("obstacle-push", "test", num=2), "obstacle-push", "test", 1)
+    from silo.demos.format import save_demos
+
+    frames = np.zeros((6, 7), dtype=np.float32)
+    frames[:, 2], frames[:, 3] = 0.82, 1.0
+    demos = [frames.copy(), frames.copy()]
+    demos[0][:, 0] = np.linspace(0.0, 0.1, 6)
+    demos[1][:, 1] = np.linspace(0.0, 0.1, 6)
+    demo_file = save_demos(tmp_path / "test.h5", demos, "obstacle-push", "test", 1)
     run_dir = ROOT / "results" / "runs" / "obstacle-push" / "learned-s1"
-    name = make_results.trajectories(run_dir, str(demos), tmp_path, num=2)
+    name = make_results.trajectories(run_dir, str(demo_file), tmp_path, num=2)
     assert name == "trajectories-obstacle-push-learned-s1.png"
     assert (tmp_path / name).stat().st_size > 10_000
     no_weights = ROOT / "results" / "runs" / "obstacle-push" / "learned-s0"
     with pytest.raises(ValueError, match=r"no weights\.safetensors"):
-        make_results.trajectories(no_weights, str(demos), tmp_path, num=2)
+        make_results.trajectories(no_weights, str(demo_file), tmp_path, num=2)
