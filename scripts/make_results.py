@@ -26,6 +26,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import results_ablations
 import results_table1
+from matplotlib.patches import Rectangle
 from results_common import EARLIER_RUNS, METAS, PAPER, PAPER_TEXT, STEPS_K, TASK_TITLES, TASKS, budget, replace_between
 
 from silo.experiments.plans import ablations, table1
@@ -171,7 +172,7 @@ def distributed_curves(root: Path, out: Path) -> list[str]:
 
     written = []
     for task in TASKS:
-        longest: dict[tuple[int, int], tuple[str, list[dict]]] = {}
+        longest: dict[tuple[int, int, int], tuple[str, list[dict[str, str]]]] = {}
         for final in sorted(root.glob(f"{task}/learned-*-dist*/final_eval.json")):
             cfg = json.loads((final.parent / "config.json").read_text())
             if cfg.get("embedding", "state") != "state":
@@ -192,8 +193,8 @@ def distributed_curves(root: Path, out: Path) -> list[str]:
         paper = PAPER.get((task, "learned"))
         for (seed, window, _warm), (name, rows) in sorted(longest.items()):
             steps = [float(r["env_steps"]) for r in rows]
-            for ax, key in zip(axes, ("success_rate", "coverage"), strict=True):
-                ax.plot(steps, [float(r[key]) for r in rows], label=f"seed {seed}, window {window} ({name})")
+            for ax, column in zip(axes, ("success_rate", "coverage"), strict=True):
+                ax.plot(steps, [float(r[column]) for r in rows], label=f"seed {seed}, window {window} ({name})")
         fig.suptitle(f"{task}: distributed learned-meta runs (first 20 held-out demos; last point all)")
         path = out / f"curve-distributed-{task}.png"
         _finish_success_coverage(fig, axes, path, fontsize=7, paper=paper)
@@ -230,7 +231,7 @@ def trajectories(run_dir: Path, demos: str | None, out: Path, num: int = 8) -> s
         if box is not None:
             centre, half = box
             corner = (centre[0] - half[0], centre[1] - half[1])
-            ax.add_patch(plt.Rectangle(corner, 2 * half[0], 2 * half[1], color="red", alpha=0.5))
+            ax.add_patch(Rectangle(corner, 2 * half[0], 2 * half[1], color="red", alpha=0.5))
         ax.plot(demo[:, 0], demo[:, 1], ".", color="purple", ms=6, label="demo frames")
         chosen = np.array([demo[g] for g in ep["chosen"]]).reshape(-1, demo.shape[1])
         ax.plot(chosen[:, 0], chosen[:, 1], "o", mfc="none", mec="purple", ms=11, label="chosen sub-goals")
