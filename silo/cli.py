@@ -1,4 +1,4 @@
-"""The library's command line: `silo demos ...`, `silo embeddings ...`, `silo train ...`, `silo eval ...`.
+"""The library's command line: `silo demos|embeddings|train|eval|experiments ...`.
 
 `python -m silo` runs it; the `silo` console script (`services.cli`) is this parser with
 `silo train --distributed` added, which needs the services.
@@ -66,6 +66,7 @@ def build_parser(
     `func`) to `silo train`: the `silo` console script adds `--distributed` (`services.cli`)."""
     from silo.demos.cli import add_demos_subparser
     from silo.embeddings.cli import add_embeddings_subparser
+    from silo.experiments.cli import add_experiments_subparser
 
     parser = argparse.ArgumentParser(prog="silo", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -97,6 +98,7 @@ def build_parser(
         "--meta-window", type=int, default=None, help="pick among this many next frames (default: the run's)"
     )
     eval_p.set_defaults(func=cmd_eval)
+    add_experiments_subparser(sub)
     return parser
 
 

@@ -2,6 +2,7 @@
 
     silo demos generate --task obstacle-push --split train [--num N] [--seed S] --out FILE
     silo demos inspect FILE [--json]
+    silo demos check-disjoint TRAIN TEST  (no demonstration of TRAIN in TEST: silo.demos.disjoint)
     silo demos record-video INPUT --tag-size-m S --intrinsics fx,fy,cx,cy --out FILE  (silo.demos.video)
 
 `add_demos_subparser` registers both on the `silo` command's subparsers; each handler returns
@@ -34,11 +35,11 @@ from silo.demos.format import (
     task_spec,
 )
 
-__all__ = ["add_demos_subparser", "cmd_generate", "cmd_inspect", "summarize"]
+__all__ = ["add_demos_subparser", "cmd_check_disjoint", "cmd_generate", "cmd_inspect", "summarize"]
 
 
 def add_demos_subparser(subparsers: Any) -> argparse.ArgumentParser:
-    """Add `demos generate` and `demos inspect` to the `silo` command's subparsers."""
+    """Add `demos generate`, `inspect`, `check-disjoint` and `record-video` to the `silo` command's subparsers."""
     demos: argparse.ArgumentParser = subparsers.add_parser(
         "demos", help="generate or inspect Baxter demonstration files"
     )
@@ -60,6 +61,11 @@ def add_demos_subparser(subparsers: Any) -> argparse.ArgumentParser:
     ins.add_argument("file")
     ins.add_argument("--json", action="store_true", help="print a JSON object")
     ins.set_defaults(func=cmd_inspect)
+
+    dis = sub.add_parser("check-disjoint", help="check that no training demonstration is a held-out one")
+    dis.add_argument("train", help="training demo file")
+    dis.add_argument("test", help="held-out demo file")
+    dis.set_defaults(func=cmd_check_disjoint)
 
     from silo.demos.video import add_record_video_parser
 
@@ -179,4 +185,20 @@ def cmd_inspect(args: argparse.Namespace) -> int:
     for key, label in (("start_xyz_m", "start"), ("end_xyz_m", "end")):
         print(f"  {label:5s} xyz (m)  {_fmt(info[key]['min'])} .. {_fmt(info[key]['max'])}")
     print(f"  frames sha256    {info['frames_sha256']}")
+    return 0
+
+
+def cmd_check_disjoint(args: argparse.Namespace) -> int:
+    """Print `ok: ...` (exit 0) when no demonstration of TRAIN has the generator seed or the frames
+    of one of TEST; else `error: ...` naming the first that repeats (exit 1; 2 for a bad file)."""
+    from silo.demos.disjoint import check_disjoint
+
+    try:
+        problem = check_disjoint(args.train, args.test)
+    except DemoFileError as exc:
+        return _error(str(exc))
+    if problem is not None:
+        print(f"error: {problem}", file=sys.stderr)
+        return 1
+    print(f"ok: no demonstration of {args.train} is in {args.test} (seeds and frames digests differ)")
     return 0
