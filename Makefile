@@ -6,7 +6,7 @@ STAMP   := $(VENV)/.installed
 export MUJOCO_GL ?= egl
 export PYTHONDONTWRITEBYTECODE := 1
 
-.PHONY: setup system-deps compose-deps test chaos compose-test lint demo demo-distributed data bench docs clean
+.PHONY: setup system-deps compose-deps test chaos compose-test lint demo demo-distributed data bench docs table1 ablations clean
 
 setup: system-deps $(STAMP)
 	$(BIN)/python scripts/gen_proto.py
@@ -92,6 +92,15 @@ docs: setup
 	$(BIN)/python scripts/perf_table.py
 	$(BIN)/python scripts/make_results.py
 	$(BIN)/python scripts/time_to_policy.py
+
+# Every cell of Table 1 / of the paper's ablations (silo/experiments/plans.py), then Table 1 in
+# docs/results.md: recorded cells are skipped, checkpointed ones resumed, so it can be stopped and
+# run again (docs/usage.md, "Sweeps"). ARGS passes options: make table1 ARGS="--parallel 2 --seeds 0".
+table1: setup
+	$(BIN)/silo experiments table1 $(ARGS); status=$$?; $(BIN)/python scripts/make_results.py; exit $$status
+
+ablations: setup
+	$(BIN)/silo experiments ablations $(ARGS); status=$$?; $(BIN)/python scripts/make_results.py; exit $$status
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache
