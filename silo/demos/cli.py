@@ -32,8 +32,8 @@ from silo.demos.format import (
     load_demos,
     save_demos,
     split_spec,
-    task_spec,
 )
+from silo.tasks import task_spec
 
 __all__ = ["add_demos_subparser", "cmd_check_disjoint", "cmd_generate", "cmd_inspect", "summarize"]
 
