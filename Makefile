@@ -97,7 +97,7 @@ docs: setup
 # docs/results.md: recorded cells are skipped, checkpointed ones resumed, so it can be stopped and
 # run again (docs/usage.md, "Sweeps"). ARGS passes options: make table1 ARGS="--parallel 2 --seeds 0".
 table1: setup
-	$(BIN)/silo experiments table1 $(ARGS); status=$$?; $(BIN)/python scripts/make_results.py; exit $$status
+	$(BIN)/silo experiments table1 $(ARGS); status=$$?; $(BIN)/python scripts/make_results.py --table1-trajectories; exit $$status
 
 ablations: setup
 	$(BIN)/silo experiments ablations $(ARGS); status=$$?; $(BIN)/python scripts/make_results.py; exit $$status

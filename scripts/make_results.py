@@ -30,6 +30,7 @@ from matplotlib.patches import Rectangle
 from results_common import EARLIER_RUNS, METAS, PAPER, PAPER_TEXT, STEPS_K, TASK_TITLES, TASKS, budget, replace_between
 
 from silo.experiments.plans import ablations, table1
+from silo.experiments.records import find_run
 
 ROWS = (*METAS, ("pos-pred", "Meta policy, pos pred"))
 MARK = ("<!-- table1 -->", "<!-- /table1 -->")
@@ -253,6 +254,15 @@ def trajectories(run_dir: Path, demos: str | None, out: Path, num: int = 8) -> s
     return f"trajectories-{name}.png"
 
 
+def table1_learned_push_run(root: Path) -> Path | None:
+    """The first recorded run of Table 1's learned Obstacle push cell (`plans.table1()`), or None."""
+    for cell in table1().group("obstacle-push/learned").cells:
+        found = find_run(root, cell)
+        if found is not None:
+            return found
+    return None
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", default="results/runs")
@@ -260,6 +270,11 @@ def main() -> int:
     parser.add_argument("--check", action="store_true", help="exit 1 if results.md is out of date")
     parser.add_argument("--figures", action="store_true", help="also redraw the distributed runs' curves")
     parser.add_argument("--trajectories", type=Path, default=None, help="a run folder with weights: draw its Fig. 8")
+    parser.add_argument(
+        "--table1-trajectories",
+        action="store_true",
+        help="draw the Fig. 8 of Table 1's first recorded learned Obstacle push run (if any)",
+    )
     parser.add_argument("--demos", default=None, help="held-out demos for --trajectories (default: its task's)")
     parser.add_argument("--num", type=int, default=8, help="held-out demos --trajectories draws")
     args = parser.parse_args()
@@ -281,9 +296,14 @@ def main() -> int:
     figs = figures(root, docs / "img")
     if args.figures:
         figs += dist_vs_local(root, docs / "img") + distributed_curves(root, docs / "img")
-    if args.trajectories:
+    run_dir = args.trajectories
+    if args.table1_trajectories and run_dir is None:
+        run_dir = table1_learned_push_run(root)
+        if run_dir is None:
+            print("no learned Obstacle push run of Table 1 is recorded yet: no trajectory plot")
+    if run_dir is not None:
         try:
-            figs.append(trajectories(args.trajectories, args.demos, docs / "img", args.num))
+            figs.append(trajectories(run_dir, args.demos, docs / "img", args.num))
         except (OSError, ValueError) as exc:
             print(f"error: {exc}", file=sys.stderr)
             return 2

@@ -113,7 +113,8 @@ def text(results: Path, sweep: Sweep) -> str:
         "on the reduced reach is a window too small to step over 5 unreachable frames.",
         window_table(results, sweep),
         "![meta window ablation](img/ablation-window.png)",
-        "Re-create every cell of both ablations with `silo experiments ablations` (`make data` first), or one setting:",
+        "Re-create every cell of both ablations with `make ablations` (missing demo files are made first), "
+        "or one setting:",
         "\n".join(commands(sweep, window)),
         "### Training demonstrations",
         "The paper: Obstacle push's meta policy trained on 10 to 100 demonstrations, 0.87 success with 10 and "

@@ -68,7 +68,8 @@ def table(results: Path, sweep: Sweep) -> str:
         for task in TASKS:
             row += [final_text(cells[(task, meta)]), paper_text(task, meta)]
         lines.append("| " + " | ".join(row) + " |")
-    commands = ["", "Re-create every cell with `make table1` (`make data` first), or one cell:", "", "```bash"]
+    recreate = "Re-create every cell with `make table1` (missing demo files are made first), or one cell:"
+    commands = ["", recreate, "", "```bash"]
     for task in TASKS:
         commands.append(f"# {TASK_TITLES[task]}, {fmt_steps(steps[task])} env steps")
         commands += [group_command(sweep.group(f"{task}/{meta}")) for meta, _ in METAS]
