@@ -18,6 +18,7 @@ from matplotlib.ticker import FuncFormatter
 
 from silo.experiments.plans import Group
 from silo.experiments.summary import GroupSummary, MeanCurve, Spread, summarize
+from silo.experiments.sweep_plan import config_flags
 
 STEPS_K = FuncFormatter(lambda x, _pos: f"{x / 1000:g}K" if x else "0")
 """Env-step axis labels in thousands (20K, 140K), so that long runs' ticks do not run together."""
@@ -128,11 +129,10 @@ def group_command(group: Group) -> str:
     ):
         raise ValueError(f"group {group.key}: its cells differ in more than the seed")
     seed = "$s" if len(seeds) > 1 else str(first.seed)
-    args = ["silo train", f"--task {first.task}", f"--meta {first.meta}", f"--seed {seed}", f"--steps {first.steps}"]
-    args += [f"--{key.replace('_', '-')} {value}" for key, value in first.fields]
+    flags = config_flags(first)
+    flags[flags.index("--seed") + 1] = seed
     name = first.name.replace(f"-s{first.seed}-", f"-s{seed}-")
-    args.append(f"--out runs/{first.task}/{name}")
-    command = " ".join(args)
+    command = " ".join(["silo train", *flags, "--out", f"runs/{first.task}/{name}"])
     return f"for s in {' '.join(map(str, seeds))}; do {command}; done" if len(seeds) > 1 else command
 
 
