@@ -387,8 +387,11 @@ def scaling_notes(d: dict[str, Any]) -> list[str]:
         )
     sat = d["saturation"]
 
+    def actors(n: int) -> str:
+        return f"{n:,} actor" + ("" if n == 1 else "s")
+
     def reach(part: str) -> str:
-        return f"{sat[part]['env_steps_per_s']:,.0f} env steps/s, reached by {sat[part]['actors_to_reach']:,} actors"
+        return f"{sat[part]['env_steps_per_s']:,.0f} env steps/s, reached by {actors(sat[part]['actors_to_reach'])}"
 
     out += [
         "| GPU learner | not measured | | | |",
@@ -401,9 +404,9 @@ def scaling_notes(d: dict[str, Any]) -> list[str]:
         "",
         f"Where each part saturates (own cores): the learner at {reach('learner')}; Redis at {reach('redis')};",
         f"the network at {reach('network')}. So one learner is the bottleneck from "
-        f"{d['crossovers']['learner']} actors on:",
+        f"{actors(d['crossovers']['learner'])} on:",
         "more actors add nothing until the learner is faster (a GPU, `--learner-processes 2`, a faster core) or",
-        f"split; Redis becomes the bottleneck next, from {d['crossovers_if_the_learner_kept_up']['redis']} actors if "
+        f"split; Redis becomes the bottleneck next, from {actors(d['crossovers_if_the_learner_kept_up']['redis'])} if "
         f"the learner kept up. GPU learner: {d['gpu_learner']}.",
         "",
         "Check on this machine: `services.train.run_distributed` (local Ray, redis-server, learner process) for "
