@@ -11,6 +11,7 @@ import pytest
 from services.driver.run_status import ProgressLine, finished_run
 from services.submit import build_working_dir
 from services.submit import main as submit_main
+from silo.time_budget import UNBOUNDED_STEPS
 
 
 def _run_folder(tmp_path: Path, env_steps: int, final_rows: list[int]) -> Path:
@@ -57,6 +58,11 @@ def test_progress_line_is_due_first_then_every_interval(capsys: pytest.CaptureFi
     assert capsys.readouterr().out == text + "\n"
     assert "env steps 500/2000 (25.0%)" in text and "gradient steps 40" in text and "weights v3" in text
     assert ProgressLine(total_steps=10, every_s=0.0).due()
+
+
+def test_progress_line_of_a_run_ended_by_its_time_budget_alone_shows_no_total() -> None:
+    text = ProgressLine(total_steps=UNBOUNDED_STEPS, every_s=0.0).print({"env_steps": 700, "updates": 5}, None)
+    assert "env steps 700," in text and str(UNBOUNDED_STEPS) not in text and "%" not in text
 
 
 def test_progress_line_shows_the_rate_and_the_last_evaluation() -> None:

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from silo.checkpoint import read_state
+from silo.time_budget import UNBOUNDED_STEPS
 
 
 def finished_run(out: Path, steps: int, time_budget_s: float = 0.0) -> dict[str, Any] | None:
@@ -73,9 +74,12 @@ class ProgressLine:
                 f", last eval at {int(last_eval.get('env_steps', 0))} env steps: "
                 f"success {float(last_eval.get('success_rate', 0.0)):.2f}"
             )
-        pct = 100.0 * steps / max(self.total, 1)
+        if self.total >= UNBOUNDED_STEPS:  # a time budget alone ends the run
+            done = f"{int(steps)}"
+        else:
+            done = f"{int(steps)}/{self.total} ({100.0 * steps / max(self.total, 1):.1f}%)"
         line = (
-            f"progress: env steps {int(steps)}/{self.total} ({pct:.1f}%), episodes {int(progress.get('episodes', 0))}, "
+            f"progress: env steps {done}, episodes {int(progress.get('episodes', 0))}, "
             f"gradient steps {int(updates)}{rate}, weights v{int(progress.get('version', 0))}{evaluation}"
         )
         print(line, flush=True)

@@ -22,6 +22,7 @@ from services.driver.options import DistributedOptions
 from services.driver.prometheus_sd import write_targets
 from services.driver.run_status import ProgressLine
 from silo.distributed.control import ControlPlane
+from silo.time_budget import UNBOUNDED_STEPS
 
 log = logging.getLogger(__name__)
 
@@ -58,7 +59,8 @@ class Supervisor:
         if self.opts.progress:
             from tqdm import tqdm
 
-            self._bar = tqdm(total=self.steps, unit="step", smoothing=0.05, desc="env steps (learner)")
+            total = None if self.steps >= UNBOUNDED_STEPS else self.steps  # a time budget alone ends the run
+            self._bar = tqdm(total=total, unit="step", smoothing=0.05, desc="env steps (learner)")
         try:
             while not self.tick():
                 time.sleep(TICK_S)
