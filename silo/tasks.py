@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from silo.arrays import FloatArray
@@ -94,6 +94,18 @@ class TaskSpec:
         return None if self.embedder is None else load(self.embedder)
 
 
+_PICK_AND_PLACE = TaskSpec(
+    name="pick-and-place",
+    env_id="silo/PickAndPlace-v3",
+    env_class="silo.envs.tasks:PickAndPlaceEnv",
+    obs_dim=21,
+    act_dim=4,
+    goal_dim=3,
+    max_episode_steps=50,
+    threshold_m=0.02,
+    recorder="silo.demos.baxter:record_pick_place_demo_with_meta",
+)
+
 TASKS: dict[str, TaskSpec] = {
     spec.name: spec
     for spec in (
@@ -108,28 +120,13 @@ TASKS: dict[str, TaskSpec] = {
             threshold_m=0.02,
             recorder="silo.demos.baxter:record_push_demo_with_meta",
         ),
-        TaskSpec(
-            name="pick-and-place",
-            env_id="silo/PickAndPlace-v3",
-            env_class="silo.envs.tasks:PickAndPlaceEnv",
-            obs_dim=21,
-            act_dim=4,
-            goal_dim=3,
-            max_episode_steps=50,
-            threshold_m=0.02,
-            recorder="silo.demos.baxter:record_pick_place_demo_with_meta",
-        ),
-        TaskSpec(
+        _PICK_AND_PLACE,
+        replace(  # the same demonstrations, 5-8 consecutive frames of each out of its reach
+            _PICK_AND_PLACE,
             name="pick-and-place-short-reach",
             env_id="silo/PickAndPlaceShortReach-v1",
             env_class="silo.envs.tasks:PickAndPlaceShortReachEnv",
-            obs_dim=21,
-            act_dim=4,
-            goal_dim=3,
-            max_episode_steps=50,
-            threshold_m=0.02,
-            recorder="silo.demos.baxter:record_pick_place_demo_with_meta",
-            demos_of="pick-and-place",  # the same demonstrations; 5-8 consecutive frames out of reach
+            demos_of="pick-and-place",
         ),
         TaskSpec(
             name="obstacle-push-real",

@@ -21,7 +21,7 @@ from typing import Any
 
 from silo.experiments import demo_files
 from silo.experiments.estimate import Rates
-from silo.experiments.plans import DEMO_COUNT_POOL, SWEEPS, TABLE1_BUDGETS, Sweep, ablations, table1
+from silo.experiments.plans import DEMO_COUNT_POOL, SWEEPS, TABLE1_BUDGETS, Sweep, ablations, demo_count_of, table1
 from silo.experiments.recording import describe_host
 from silo.experiments.sweep import run_jobs
 from silo.experiments.sweep_plan import TRAIN_COMMAND, Plan, estimate_lines, plan
@@ -104,8 +104,8 @@ def _demo_step(p: Plan, dry_run: bool) -> None:
         for cmd in demo_files.generate_commands(paths):
             print("demos: silo demos " + " ".join(cmd[len(demo_files.DEMOS_COMMAND) :]))
         for path in demo_files.missing(paths):
-            if demo_files.count_of(path) is not None and path != DEMO_COUNT_POOL:
-                print(f"demos: {path} = the first {demo_files.count_of(path)} of {DEMO_COUNT_POOL}")
+            if demo_count_of(path) is not None and path != DEMO_COUNT_POOL:
+                print(f"demos: {path} = the first {demo_count_of(path)} of {DEMO_COUNT_POOL}")
         if demo_files.missing(paths):
             return
     else:

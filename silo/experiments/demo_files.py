@@ -4,7 +4,7 @@ A cell's files are its `train_demos` / `eval_demos` fields, by default the task'
 (`data/<demo_task>-{train,test}.h5`, `silo.tasks.task_spec(task).demo_task`). Missing default
 splits are recorded by `silo demos generate --task T --split S --out F`; the demo-count pool
 (`DEMO_COUNT_POOL`) by `silo demos generate --task obstacle-push --split train --num 100 --seed 0`,
-and each count-N file (`demo_count_file(N)`) is the pool's first N demonstrations, meta included,
+and each count-N file (`demo_count_file(N)`, `demo_count_of`) is the pool's first N demonstrations, meta included,
 written by `save_demos` (no simulator). Paths are relative to the working directory.
 
 Before anything runs, `problems` checks every (train, test) pair the cells use with
@@ -22,7 +22,7 @@ from pathlib import Path
 
 from silo.demos.disjoint import check_disjoint, prefix_mismatch
 from silo.demos.format import DemoFileError, load_demos, save_demos
-from silo.experiments.plans import DEMO_COUNT_POOL, Cell
+from silo.experiments.plans import DEMO_COUNT_POOL, Cell, demo_count_of
 from silo.experiments.records import cell_config
 from silo.tasks import task_spec
 
@@ -56,15 +56,6 @@ def default_split(path: str) -> tuple[str, str] | None:
     return None
 
 
-def count_of(path: str) -> int | None:
-    """N when `path` is a count-N file of the demo-count pool (`data/obstacle-push-train-N.h5`)."""
-    stem = Path(path).name.removesuffix(".h5")
-    head, _, tail = stem.rpartition("-")
-    if Path(path).parent == Path("data") and head == f"{POOL_TASK}-train" and tail.isdigit():
-        return int(tail)
-    return None
-
-
 def missing(paths: Sequence[str]) -> list[str]:
     """Those of `paths` that do not exist."""
     return [p for p in paths if not Path(p).exists()]
@@ -75,7 +66,7 @@ def generate_commands(paths: Sequence[str], demos_command: Sequence[str] = DEMOS
     (count-N files are cut from the pool: `write_count_file`). ValueError for a path neither."""
     commands: list[list[str]] = []
     for path in missing(paths):
-        if path == DEMO_COUNT_POOL or count_of(path) is not None:
+        if path == DEMO_COUNT_POOL or demo_count_of(path) is not None:
             if Path(DEMO_COUNT_POOL).exists():
                 continue
             args = ["--task", POOL_TASK, "--split", "train", "--num", str(POOL_NUM), "--seed", str(POOL_SEED)]
@@ -93,7 +84,7 @@ def generate_commands(paths: Sequence[str], demos_command: Sequence[str] = DEMOS
 
 def write_count_file(path: str, pool: str = DEMO_COUNT_POOL) -> Path:
     """Write `pool`'s first N demonstrations (with their meta) to the count-N file `path`."""
-    count = count_of(path)
+    count = demo_count_of(path)
     if count is None:
         raise ValueError(f"{path} is no demo-count file (data/{POOL_TASK}-train-N.h5)")
     demos = load_demos(pool, POOL_TASK)
@@ -115,9 +106,9 @@ def make_missing(
         if rc != 0:
             raise ValueError(f"`{' '.join(cmd)}` failed with exit status {rc}")
     for path in missing(paths):
-        if count_of(path) is not None:
+        if demo_count_of(path) is not None:
             write_count_file(path)
-            say(f"wrote {path}: the first {count_of(path)} demonstrations of {DEMO_COUNT_POOL}")
+            say(f"wrote {path}: the first {demo_count_of(path)} demonstrations of {DEMO_COUNT_POOL}")
 
 
 def problems(pairs: Sequence[tuple[str, str]]) -> list[str]:
@@ -133,7 +124,7 @@ def problems(pairs: Sequence[tuple[str, str]]) -> list[str]:
             found.append(problem)
     trains = {train for train, _ in pairs}
     head = f"data/{POOL_TASK}-train.h5"
-    uses_pool = any(count_of(t) is not None for t in trains)
+    uses_pool = any(demo_count_of(t) is not None for t in trains)
     if uses_pool and Path(DEMO_COUNT_POOL).exists() and Path(head).exists():
         try:
             mismatch = prefix_mismatch(DEMO_COUNT_POOL, head)

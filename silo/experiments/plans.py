@@ -14,6 +14,7 @@ cell) are one `Cell`: equal cells share a run folder.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 TABLE1_TASKS = ("obstacle-push", "pick-and-place", "furniture-assembly", "obstacle-push-real")
@@ -68,7 +69,8 @@ class Cell:
                 del extra[key]
         tags = [f"w{extra.pop('meta_window')}"] if "meta_window" in extra else []
         if "train_demos" in extra:
-            tags.append(f"demos{_count_of(str(extra.pop('train_demos')))}")
+            train_demos = str(extra.pop("train_demos"))
+            tags.append(f"demos{20 if train_demos == demo_count_file(20) else demo_count_of(train_demos)}")
         tags += [f"{k.replace('_', '')}{v}" for k, v in sorted(extra.items())]
         return "-".join([self.meta, *tags, f"s{self.seed}", _steps_tag(self.steps)])
 
@@ -112,10 +114,14 @@ def _steps_tag(steps: int) -> str:
     return f"{steps // 1_000_000}m" if steps % 1_000_000 == 0 else f"{steps // 1000}k"
 
 
-def _count_of(train_demos: str) -> int:
-    if train_demos == "data/obstacle-push-train.h5":
-        return 20
-    return int(train_demos.rsplit("-", 1)[1].removesuffix(".h5"))
+def demo_count_of(path: str) -> int | None:
+    """N when `path` is a file of the demo-count pool's form (`data/obstacle-push-train-N.h5`, the
+    pool itself included), else None."""
+    stem = Path(path).name.removesuffix(".h5")
+    head, _, tail = stem.rpartition("-")
+    if Path(path).parent == Path("data") and head == "obstacle-push-train" and tail.isdigit():
+        return int(tail)
+    return None
 
 
 def _cells(task: str, meta: str, seeds: tuple[int, ...], steps: int, **fields: Any) -> tuple[Cell, ...]:
