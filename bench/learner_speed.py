@@ -6,7 +6,8 @@ random batch of the same shapes (no sampling, no HER, no meta). Both run in this
 interleaved over several rounds, one torch thread; the figure that matters is the ratio
 real / bare (target >= 0.8). Also measured, to show where the rest goes: the SAC step on sampled
 batches (sampling + HER cost) and a bare SAC step plus a bare meta double-DQN step on pre-made
-batches (the meta's own cost; the paper updates both networks 50 times per rollout).
+batches (the meta's own cost; the paper updates both networks 50 times per rollout), and the
+real update with `meta_update_every = 5` (the meta step on every fifth gradient step only).
 Then the same real update with `learner_threads = 2` (the meta step on a second thread beside the
 SAC step; the same numbers), and with `learner_processes = 2` (each call's meta steps in a child
 process beside the SAC steps, `silo.meta_worker`; the same numbers), against the bare SAC step on
@@ -48,11 +49,19 @@ from silo.config import TrainConfig
 from silo.replay import LowBatch, LowEpisode, MetaTransition
 
 OBS, ACT, T, W = 21, 2, 50, 5
+META_EVERY = 5
+"""`meta_update_every` of the sparse-meta figure."""
 
 
-def filled_agent(episodes: int = 200, learner_threads: int = 1, learner_processes: int = 1) -> SiloAgent:
+def filled_agent(
+    episodes: int = 200, learner_threads: int = 1, learner_processes: int = 1, meta_update_every: int = 1
+) -> SiloAgent:
     cfg = TrainConfig(
-        meta="learned", updates_per_episode=1, learner_threads=learner_threads, learner_processes=learner_processes
+        meta="learned",
+        updates_per_episode=1,
+        learner_threads=learner_threads,
+        learner_processes=learner_processes,
+        meta_update_every=meta_update_every,
     )
     agent = SiloAgent(cfg, OBS, ACT, T)
     rng = np.random.default_rng(0)
@@ -115,6 +124,7 @@ def main() -> None:
         agent.low.update(bare_batch)
         agent.learned_meta.update(meta_batch)
 
+    sparse_meta = filled_agent(meta_update_every=META_EVERY)
     threaded = filled_agent(learner_threads=2)
     two_proc = filled_agent(learner_processes=2)
 
@@ -125,6 +135,7 @@ def main() -> None:
         "bare": (lambda: agent.low.update(bare_batch), 1, 1),
         "sampled_sac": (lambda: agent.low.update(agent.low_replay.sample(256, 0.8, rng)), 1, 1),
         "bare_sac_plus_meta": (bare_both, 1, 1),
+        "meta_every": (lambda: sparse_meta.update(META_EVERY), META_EVERY, 1),
         "threads_2": (lambda: threaded.update(1), 1, 1),
         "bare_torch_threads_2": (lambda: agent.low.update(bare_batch), 1, 2),
         "processes_2_per_step": (lambda: two_proc.update(1), 1, 1),
@@ -162,6 +173,8 @@ def main() -> None:
         "ratio_sampled_sac_over_bare": round(paired("sampled_sac", "bare"), 3),
         "bare_sac_plus_meta_updates_per_s": round(both, 1),
         "ratio_real_over_bare_sac_plus_meta": round(paired("real", "bare_sac_plus_meta"), 3),
+        f"real_meta_update_every_{META_EVERY}_updates_per_s": round(med(rates["meta_every"]), 1),
+        f"ratio_meta_update_every_{META_EVERY}_over_real": round(paired("meta_every", "real"), 3),
         "real_learner_threads_2_updates_per_s": round(thr, 1),
         "bare_sac_torch_threads_2_updates_per_s": round(bare2, 1),
         "ratio_real_learner_threads_2_over_bare": round(paired("threads_2", "bare"), 3),

@@ -56,6 +56,23 @@ def env_speed(d: dict[str, Any]) -> list[Row]:
     return rows
 
 
+def _sparse_meta(d: dict[str, Any]) -> list[Row]:
+    """The `--meta-update-every` row, where the result file has it."""
+    key = next((k for k in d if k.startswith("ratio_meta_update_every_")), None)
+    if key is None:
+        return []
+    every = key.removeprefix("ratio_meta_update_every_").removesuffix("_over_real")
+    return [
+        (
+            f"learner update, meta step on every {every}th gradient step (`--meta-update-every {every}`)",
+            f"{d[f'real_meta_update_every_{every}_updates_per_s']} updates/s",
+            f"the real update (a meta step on every one) {d['real_updates_per_s']}/s",
+            f"{d[key]}",
+            "-",
+        )
+    ]
+
+
 def learner_speed(d: dict[str, Any]) -> list[Row]:
     target = d["target_ratio"]
     two = d["ratio_two_processes_over_best_bare"]
@@ -82,6 +99,7 @@ def learner_speed(d: dict[str, Any]) -> list[Row]:
             f"per chunk of 10 {d['ratio_real_learner_processes_2_per_chunk_10_over_bare']}",
             f">= {target} ({'met' if two >= target else '**not met**'})",
         ),
+        *_sparse_meta(d),
         (
             "learner update, the FLOP ceiling of one process (torch `FlopCounterMode`)",
             f"one meta double-DQN step {d['meta_step_mflop']} MFLOP of matmul",

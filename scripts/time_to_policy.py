@@ -4,9 +4,12 @@
 
 For each recorded run of a group in `GROUPS` (SILO runs in `results/runs/<task>/<name>/`, the flat
 SAC+HER peer's in `results/peer-flat-her/<task>/<name>/`): the wall-clock seconds and env steps at
-which its periodic held-out evaluations first reached each of `LEVELS`, and its final evaluation
-(every held-out demo) at the end of its budget. Wall-clock counts from the run's start and
-includes its periodic evaluations (`wall_s` of metrics.csv); "-" = not reached. `--figures` also
+which its periodic held-out evaluations first reached each of `LEVELS`, the figure at the task's
+wall-clock budget (`Group.budget_s`: the final evaluation on every held-out demo for a run that
+ended by then, else its last periodic evaluation by then) and its final evaluation at the end of
+its own budget. Wall-clock counts from the run's start and includes its periodic evaluations
+(`wall_s` of metrics.csv); "-" = not reached. Runs are single invocations (a resumed run's clock
+restarts). `--figures` also
 draws success against wall-clock and env steps, SILO beside the peer. `--check` exits 1 when the
 table in docs/results.md is not what the files give.
 """
@@ -23,6 +26,8 @@ from pathlib import Path
 from typing import Any
 
 LEVELS = (0.5, 0.7, 0.8, 0.95)
+PICK_BUDGET_S = 20 * 60.0
+PUSH_BUDGET_S = 2 * 3600.0
 MARK = ("<!-- time-to-policy -->", "<!-- /time-to-policy -->")
 
 
@@ -34,6 +39,8 @@ class Group:
     label: str
     root: str
     names: tuple[str, ...]
+    budget_s: float
+    """The wall-clock budget the issue sets for the task (20 min, 2 h): the "at budget" column."""
     same_host: bool = True
     """Whether its runs ran on the host of the others (only then is it on the wall-clock plot)."""
 
@@ -44,35 +51,69 @@ GROUPS = (
         "SILO, paper's settings, 20 min, LeanStep env (after)",
         "results/runs",
         ("learned-20min-lean-s0", "learned-20min-lean-s1", "learned-20min-lean-s2"),
+        PICK_BUDGET_S,
     ),
     Group(
         "pick-and-place",
         "SILO, paper's settings, 20 min, robosuite step",
         "results/runs",
         ("learned-20min-s0", "learned-20min-s1", "learned-20min-s2"),
+        PICK_BUDGET_S,
     ),
     Group(
         "pick-and-place",
         "flat SAC+HER (SB3), final frame as goal, 20 min",
         "results/peer-flat-her",
         ("20min-s0", "20min-s1", "20min-s2"),
+        PICK_BUDGET_S,
     ),
     Group(
         "pick-and-place",
         "SILO, paper's settings, env-step budget (before)",
         "results/runs",
         ("learned-s0-50k", "learned-s1", "learned-s2"),
+        PICK_BUDGET_S,
+        same_host=False,
+    ),
+    Group(
+        "obstacle-push",
+        "SILO, w = 7, distributed 1 actor, 2 h, LeanStep env (after)",
+        "results/runs",
+        ("learned-w7-s0-dist1-2h", "learned-w7-s1-dist1-2h", "learned-w7-s2-dist1-2h"),
+        PUSH_BUDGET_S,
+    ),
+    Group(
+        "obstacle-push",
+        "SILO, w = 7, distributed 2 actors, env-step budget (before)",
+        "results/runs",
+        ("learned-w7-s0-dist2-578k", "learned-w7-s1-dist2-400k"),
+        PUSH_BUDGET_S,
+        same_host=False,
+    ),
+    Group(
+        "obstacle-push",
+        "SILO, paper's settings (w = 5), distributed 2 actors, env-step budget (before)",
+        "results/runs",
+        ("learned-s0-dist2-400k", "learned-s1-dist2-400k"),
+        PUSH_BUDGET_S,
         same_host=False,
     ),
 )
 
 
 def read_rows(folder: Path) -> list[dict[str, float]]:
-    """metrics.csv's rows with numeric env_steps, wall_s, success_rate, coverage."""
+    """metrics.csv's rows with numeric env_steps, wall_s, success_rate, coverage.
+
+    A row whose wall_s is below the one before it (a final evaluation written by an invocation of
+    its own) takes the one before it: the clock of the training it evaluates.
+    """
     with (folder / "metrics.csv").open(newline="") as f:
         rows = list(csv.DictReader(f))
     keys = ("env_steps", "wall_s", "success_rate", "coverage")
-    return [{k: float(r[k]) for k in keys} for r in rows if all(r.get(k) not in (None, "") for k in keys)]
+    out = [{k: float(r[k]) for k in keys} for r in rows if all(r.get(k) not in (None, "") for k in keys)]
+    for before, row in zip(out, out[1:], strict=False):
+        row["wall_s"] = max(row["wall_s"], before["wall_s"])
+    return out
 
 
 def first_reach(rows: list[dict[str, float]], level: float) -> tuple[float, float] | None:
@@ -81,6 +122,18 @@ def first_reach(rows: list[dict[str, float]], level: float) -> tuple[float, floa
         if r["success_rate"] >= level:
             return r["wall_s"], r["env_steps"]
     return None
+
+
+def at_budget(rows: list[dict[str, float]], final: dict[str, Any], wall_s: float, budget_s: float) -> str:
+    """The figure at `budget_s` of wall-clock: the final evaluation (every held-out demo) when the
+    run ended by then, else its last periodic evaluation (the first held-out demos) by then."""
+    if wall_s <= budget_s:
+        return f"{final['success_rate']:.2f} (all demos)"
+    by = [r for r in rows if r["wall_s"] <= budget_s]
+    if not by:
+        return "-"
+    last = by[-1]
+    return f"{last['success_rate']:.2f} (periodic), {last['env_steps'] / 1000:.0f}K"
 
 
 def fmt_reach(hit: tuple[float, float] | None) -> str:
@@ -102,6 +155,7 @@ def run_line(group: Group, name: str) -> list[str] | None:
     wall = float(final.get("wall_s") or max((r["wall_s"] for r in rows), default=0.0))
     steps = int(info.get("env_steps") or (rows[-1]["env_steps"] if rows else 0))
     cells = [group.label, name, *(fmt_reach(first_reach(rows, lv)) for lv in LEVELS)]
+    cells.append(at_budget(rows, final, wall, group.budget_s))
     cells += [f"{final['success_rate']:.2f} ({final['coverage']:.2f})", f"{wall / 60:.1f} min, {steps / 1000:.0f}K"]
     found = re.search(r"\(host (\w+)", str(info.get("machine", "")))
     cells.append(str(info.get("host") or (found.group(1) if found else "?")))
@@ -109,14 +163,26 @@ def run_line(group: Group, name: str) -> list[str] | None:
 
 
 def table() -> str:
-    head = ["method", "run", *(f"to {lv:g}" for lv in LEVELS), "final: success (coverage)", "wall, env steps", "host"]
-    lines = ["| " + " | ".join(head) + " |", "|---" * len(head) + "|"]
-    for group in GROUPS:
-        for name in group.names:
-            cells = run_line(group, name)
-            if cells is not None:
-                lines.append("| " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    head = ["method", "run", *(f"to {lv:g}" for lv in LEVELS), "at budget", "final: success (coverage)"]
+    head += ["wall, env steps", "host"]
+    lines = []
+    for task in dict.fromkeys(g.task for g in GROUPS):
+        budget = next(g.budget_s for g in GROUPS if g.task == task)
+        lines += [f"**{task}** (budget {budget / 60:g} min):", ""]
+        lines += ["| " + " | ".join(head) + " |", "|---" * len(head) + "|"]
+        lines += [row for group in GROUPS if group.task == task for row in rows_of(group)]
+        lines.append("")
+    return "\n".join(lines).rstrip()
+
+
+def rows_of(group: Group) -> list[str]:
+    """The table rows of a group's recorded runs."""
+    lines = []
+    for name in group.names:
+        cells = run_line(group, name)
+        if cells is not None:
+            lines.append("| " + " | ".join(cells) + " |")
+    return lines
 
 
 def write(doc: Path, check: bool) -> bool:

@@ -57,6 +57,8 @@ class SiloAgent:
         self._meta_thread: ThreadPoolExecutor | None = None
         self._meta_worker: MetaWorker | None = None
         self._closed_worker_restarts = 0
+        self._meta_stats: dict[str, float] = {}
+        """The latest meta step's diagnostics (a call may run none: `meta_update_every`)."""
 
     @property
     def meta_worker_restarts(self) -> int:
@@ -112,13 +114,16 @@ class SiloAgent:
         return self.episodes >= self.cfg.warmup_episodes
 
     def update(self, steps: int | None = None) -> dict[str, float]:
-        """`updates_per_episode` gradient steps of each learner; returns the last diagnostics.
+        """`steps` (default `updates_per_episode`) gradient steps; returns the last diagnostics.
 
-        With `learner_threads = 2` each step's meta update runs on a second thread while the SAC
-        update runs on this one. With `learner_processes = 2` all of the call's meta updates run in
-        a child process (`silo.meta_worker`) while this one runs the SAC updates. Either way the
-        results are the same as with one thread: all batches are drawn here in the same order, the
-        two updates share no tensors, and only the SAC update draws from torch's random generator.
+        Each step is a SAC step and, on every `meta_update_every`-th step (counted over the
+        agent's life, so a resume keeps the pattern), a meta double-DQN step; the last meta
+        diagnostics are returned even from a call that ran none. With `learner_threads = 2` each
+        meta step runs on a second thread beside its SAC step; with `learner_processes = 2` the
+        call's meta steps run in a child process (`silo.meta_worker`) while this one runs the SAC
+        steps. Either way the results are those of one thread: all batches are drawn here in the
+        same order (low, then meta on a meta step), the two updates share no tensors, and only the
+        SAC update draws from torch's random generator.
         """
         n = self.cfg.updates_per_episode if steps is None else steps
         learned = self.cfg.meta == "learned"
@@ -127,41 +132,51 @@ class SiloAgent:
         stats: dict[str, float] = {}
         for _ in range(n):
             batch = self.low_replay.sample(self.cfg.batch_size, self.cfg.her_p, self.rng)
-            if learned and self.cfg.learner_threads > 1:
+            if not (learned and self._meta_step(self.updates)):
+                stats.update(self.low.update(batch))
+            elif self.cfg.learner_threads > 1:
                 meta_batch = self.meta_replay.sample(self.cfg.batch_size, self.rng)
                 if self._meta_thread is None:
                     self._meta_thread = ThreadPoolExecutor(1, thread_name_prefix="silo-meta-update")
                 meta_stats = self._meta_thread.submit(self.learned_meta.update, meta_batch)
                 stats.update(self.low.update(batch))
-                stats.update(meta_stats.result())
+                self._meta_stats = meta_stats.result()
             else:
                 stats.update(self.low.update(batch))
-                if learned:
-                    stats.update(self.learned_meta.update(self.meta_replay.sample(self.cfg.batch_size, self.rng)))
+                self._meta_stats = self.learned_meta.update(self.meta_replay.sample(self.cfg.batch_size, self.rng))
             self.updates += 1
+        if learned:
+            stats.update(self._meta_stats)
         return stats
 
+    def _meta_step(self, update: int) -> bool:
+        """Whether gradient step number `update` (0-based, over the agent's life) has a meta step."""
+        return update % self.cfg.meta_update_every == 0
+
     def _update_beside_worker(self, n: int) -> dict[str, float]:
-        """`n` SAC steps here while the meta worker runs `n` meta steps (batches drawn in the
-        one-process order: low, meta, low, meta, ...)."""
+        """`n` SAC steps here while the meta worker runs the call's meta steps (batches drawn in
+        the one-process order: low, meta, low, low, ...)."""
         if self._meta_worker is None:
             cfg = self.cfg
             self._meta_worker = MetaWorker(
                 self.learned_meta, self.obs_dim, self.goal_dim, cfg.hidden, cfg.lr, cfg.torch_threads
             )
         low_batches, meta_batches = [], []
-        for _ in range(n):
+        for i in range(n):
             low_batches.append(self.low_replay.sample(self.cfg.batch_size, self.cfg.her_p, self.rng))
-            meta_batches.append(self.meta_replay.sample(self.cfg.batch_size, self.rng))
-        self._meta_worker.start_update(meta_batches)
+            if self._meta_step(self.updates + i):
+                meta_batches.append(self.meta_replay.sample(self.cfg.batch_size, self.rng))
+        if meta_batches:
+            self._meta_worker.start_update(meta_batches)
         stats: dict[str, float] = {}
         try:
             for batch in low_batches:
                 stats.update(self.low.update(batch))
                 self.updates += 1
         finally:
-            meta_stats = self._meta_worker.finish_update()
-        stats.update(meta_stats)
+            if meta_batches:
+                self._meta_stats = self._meta_worker.finish_update()
+        stats.update(self._meta_stats)
         return stats
 
     def close(self) -> None:

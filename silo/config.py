@@ -66,7 +66,11 @@ class TrainConfig:
     batch_size: int = 256
     """Mini-batch size of every update."""
     updates_per_episode: int = 50
-    """Gradient steps of each learner after each rollout."""
+    """Gradient steps after each rollout (each a SAC step, and a meta step: `meta_update_every`)."""
+    meta_update_every: int = 1
+    """The meta double-DQN step runs on every k-th gradient step (the ones whose count of earlier
+    steps divides by k); the SAC step runs on all. 1 = both on every step (the paper's 50 each per
+    rollout); k > 1 cuts the learner's CPU per env step by about the meta step's share."""
     gamma: float = 0.99
     """Low-level SAC discount."""
     tau: float = 0.005
@@ -141,6 +145,7 @@ class TrainConfig:
             (self.lr > 0.0, "lr must be > 0"),
             (self.batch_size > 0, "batch_size must be > 0"),
             (self.updates_per_episode >= 0, "updates_per_episode must be >= 0"),
+            (self.meta_update_every >= 1, "meta_update_every must be >= 1 (1 = every gradient step)"),
             (0.0 < self.gamma < 1.0, "gamma must be in (0, 1)"),
             (0.0 < self.tau <= 1.0, "tau must be in (0, 1]"),
             (0.0 <= self.her_p <= 1.0, "her_p must be in [0, 1]"),
