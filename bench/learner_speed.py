@@ -80,7 +80,7 @@ def filled_agent(
     return agent
 
 
-def rate(fn, n: int) -> float:
+def rate(fn: Callable[[], object], n: int) -> float:
     start = time.perf_counter()
     for _ in range(n):
         fn()

@@ -17,6 +17,7 @@ from typing import Any
 from silo.checkpoint import WEIGHTS, read_config, read_state
 from silo.config import TrainConfig
 from silo.tasks import task_spec
+from silo.time_budget import UNBOUNDED_STEPS, format_duration
 
 
 def relative_to(path: str | Path, base: Path) -> str:
@@ -49,15 +50,25 @@ def other_flags(cfg: TrainConfig, base: Path) -> str:
             continue
         if f.name == "init_weights":
             value = relative_to(value, base)
+        if f.name == "time_budget_s":
+            flags.append(f" --time-budget {format_duration(value)}")
+            continue
         flags.append(f" --{f.name.replace('_', '-')} {value}")
     return "".join(flags)
+
+
+def steps_flag(cfg: TrainConfig) -> str:
+    """' --steps N', or '' for a run that only a time budget ends (`UNBOUNDED_STEPS`)."""
+    if cfg.time_budget_s > 0 and cfg.steps >= UNBOUNDED_STEPS:
+        return ""
+    return f" --steps {cfg.steps}"
 
 
 def recreate_command(cfg: TrainConfig, run: Path, base: Path, out: str | None = None) -> str:
     """The `silo train` command that runs `run` through in one go, into `out` (default: `run`)."""
     return (
-        f"silo train{distributed_flags(run)} --task {cfg.task} --meta {cfg.meta} --seed {cfg.seed} "
-        f"--steps {cfg.steps}{other_flags(cfg, base)} --out {out or relative_to(run, base)}"
+        f"silo train{distributed_flags(run)} --task {cfg.task} --meta {cfg.meta} --seed {cfg.seed}"
+        f"{steps_flag(cfg)}{other_flags(cfg, base)} --out {out or relative_to(run, base)}"
     )
 
 

@@ -14,6 +14,7 @@ import pytest
 from silo.checkpoint import CheckpointError
 from silo.config import TrainConfig
 from silo.release import last_env_steps, relative_to, release_info
+from silo.time_budget import UNBOUNDED_STEPS
 
 FINAL = {"num_demos": 100, "success_rate": 0.77, "coverage": 0.59, "subgoal_reach_rate": 0.97, "extra": 1}
 
@@ -54,6 +55,16 @@ def test_run_from_scratch(tmp_path: Path) -> None:
     assert info["evaluate"] == "silo eval --checkpoint results/obstacle-push --demos data/obstacle-push-test.h5 --json"
     assert info["resumed_at_env_steps"] == [112_581]
     assert "warm_started_from" not in info
+
+
+def test_run_ended_by_its_time_budget_alone(tmp_path: Path) -> None:
+    cfg = TrainConfig(task="obstacle-push", steps=UNBOUNDED_STEPS, time_budget_s=7200.0, meta_window=7)
+    run = _run(tmp_path / "runs" / "op-2h", cfg, 538_786, actors=1)
+    info = release_info(run, tmp_path / "results" / "obstacle-push-2h", tmp_path)
+    assert info["recreate"] == (
+        "silo train --distributed --actors 1 --task obstacle-push --meta learned --seed 0 "
+        "--time-budget 2h --meta-window 7 --out runs/op-2h"
+    )
 
 
 @pytest.mark.parametrize("as_file", [True, False], ids=["weights-file", "folder"])
