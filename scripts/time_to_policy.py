@@ -55,6 +55,13 @@ GROUPS = (
     ),
     Group(
         "pick-and-place",
+        "SILO, --meta-update-every 5, 20 min, LeanStep env",
+        "results/runs",
+        ("learned-20min-meta5-s0", "learned-20min-meta5-s1", "learned-20min-meta5-s2"),
+        PICK_BUDGET_S,
+    ),
+    Group(
+        "pick-and-place",
         "SILO, paper's settings, 20 min, robosuite step",
         "results/runs",
         ("learned-20min-s0", "learned-20min-s1", "learned-20min-s2"),
@@ -204,7 +211,7 @@ def figures(out: Path) -> list[str]:
     written = []
     for task in sorted({g.task for g in GROUPS}):
         fig, axes = plt.subplots(1, 2, figsize=(11, 4))
-        for color, group in zip(("C0", "C2", "C1", "C7"), [g for g in GROUPS if g.task == task], strict=False):
+        for color, group in zip(("C0", "C3", "C2", "C1", "C7"), [g for g in GROUPS if g.task == task], strict=False):
             for i, name in enumerate(group.names):
                 folder = Path(group.root) / task / name
                 if not (folder / "metrics.csv").is_file():
