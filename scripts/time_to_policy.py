@@ -9,9 +9,8 @@ wall-clock budget (`Group.budget_s`: the final evaluation on every held-out demo
 ended by then, else its last periodic evaluation by then) and its final evaluation at the end of
 its own budget. Wall-clock counts from the run's start and includes its periodic evaluations
 (`wall_s` of metrics.csv); "-" = not reached. Runs are single invocations (a resumed run's clock
-restarts). `--figures` also
-draws success against wall-clock and env steps, SILO beside the peer. `--check` exits 1 when the
-table in docs/results.md is not what the files give.
+restarts). `--figures` also draws success against wall-clock and env steps, SILO beside the peer.
+`--check` exits 1 when the table in docs/results.md is not what the files give.
 """
 
 from __future__ import annotations
@@ -40,7 +39,7 @@ class Group:
     root: str
     names: tuple[str, ...]
     budget_s: float
-    """The wall-clock budget the issue sets for the task (20 min, 2 h): the "at budget" column."""
+    """The task's wall-clock target (20 min, 2 h): the "at budget" column."""
     same_host: bool = True
     """Whether its runs ran on the host of the others (only then is it on the wall-clock plot)."""
 
